@@ -1,0 +1,251 @@
+"""One entry point from dataset files to training sequences and test windows."""
+
+import dataclasses
+import logging
+
+import numpy as np
+
+from cha_tf.skeleton import get_skeleton
+from data_utils import cmu, h36m
+from data_utils.io import DataError, MotionSource, read_motion
+from data_utils.normalization import NormStats, compute_stats
+from data_utils.windows import cmu_test_starts, h36m_test_starts, num_windows
+
+__all__ = ["DATASETS", "MotionDataset", "TestWindows", "load_dataset", "parse_actions"]
+
+DATASETS = ("h36m", "cmu", "synthetic")
+OBSERVED = 50
+HORIZON = 25
+_warned = set()
+_log = logging.getLogger("data_utils")
+
+
+@dataclasses.dataclass
+class TestWindows:
+    """The test windows of one action.
+
+    Attributes:
+      observed: ``[n, 50, d]`` normalised observed frames (model input).
+      future_raw: ``[n, 25, D]`` ground truth, raw (dropped dims at train mean).
+      mask_raw: frames whose std decides the metric's kept columns.
+      observed_raw: ``[n, 50, D]`` observed frames, raw (plots).
+      starts: window starts (25 Hz frames).
+      subactions: sub-action (H3.6M) or trial (CMU) of each window.
+    """
+    observed: np.ndarray
+    future_raw: np.ndarray
+    mask_raw: np.ndarray
+    observed_raw: np.ndarray
+    starts: list
+    subactions: list
+
+
+@dataclasses.dataclass
+class MotionDataset:
+    """What ``load_dataset`` returns.
+
+    Attributes:
+      name: ``h36m``, ``cmu`` or ``synthetic``.
+      protocol: ``srnn8`` or ``256``.
+      skeleton: the ``cha_tf.skeleton.Skeleton``.
+      stats: the training statistics (computed, or the ones passed in).
+      actions: the actions asked for.
+      train_sequences: normalised 25 Hz training sequences ``[T, d]``.
+      train_names: their file names.
+      test: action -> ``TestWindows`` for every scorable action.
+      skipped: action -> reason it cannot be scored.
+      missing_files: every expected file that is absent.
+    """
+    name: str
+    protocol: str
+    skeleton: object
+    stats: NormStats
+    actions: tuple
+    train_sequences: list
+    train_names: list
+    test: dict
+    skipped: dict
+    missing_files: list
+
+    @property
+    def num_raw_dims(self):
+        return self.stats.num_raw_dims
+
+
+def parse_actions(spec, dataset):
+    """``"all"`` or a comma list -> tuple of action names, checked."""
+    known = _actions_of(dataset)
+    if spec in (None, "", "all"):
+        return known
+    names = tuple(a.strip() for a in spec.split(",") if a.strip())
+    bad = [a for a in names if a not in known]
+    if bad or not names:
+        raise ValueError(
+            f"--actions: unknown action(s) {bad or spec!r} for {dataset}; known: {', '.join(known)}")
+    return names
+
+
+def _actions_of(dataset):
+    from data_utils.synthetic import SYNTHETIC_ACTIONS
+    if dataset == "h36m":
+        return h36m.ACTIONS
+    if dataset == "cmu":
+        return cmu.ACTIONS
+    if dataset == "synthetic":
+        return SYNTHETIC_ACTIONS
+    raise ValueError(f"unknown dataset {dataset!r}; expected one of {', '.join(DATASETS)}")
+
+
+def _warn_missing(where):
+    if where not in _warned:
+        _warned.add(where)
+        _log.warning("missing file (partial download?): %s", where)
+
+
+def _read_all(source, relpaths, ncols, cache_dir, missing):
+    out = {}
+    for key, rel in relpaths:
+        name = source.locate(rel)
+        if name is None:
+            missing.append(f"{source.top}/{rel}")
+            _warn_missing(f"{source.path}: {source.top}/{rel}")
+            continue
+        out[key] = read_motion(source, name, ncols, cache_dir)
+    return out
+
+
+def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=None,
+                 cache_dir=None, load_train=True, synthetic_seed=0):
+    """Load a dataset: training sequences, statistics and test windows.
+
+    Args:
+      name: ``h36m``, ``cmu`` or ``synthetic``.
+      data_dir: the ``.zip`` archive or the extracted folder (for ``synthetic``,
+        optional: a folder holding a generated copy; default is the cache).
+      actions: ``"all"``, a comma list, or a tuple of action names.
+      protocol: ``srnn8`` (8 windows per action) or ``256``.
+      stats: ``NormStats`` to use instead of computing them (evaluation of a
+        trained model always passes the model's own statistics).
+      cache_dir: parse cache folder (see ``data_utils.io.read_motion``).
+      load_train: read the training files (not needed when ``stats`` is given
+        and only evaluating).
+      synthetic_seed: seed of the generated dataset.
+
+    Raises:
+      DataError: no expected file at the path, or a malformed file.
+      ValueError: unknown dataset, action or protocol, or statistics that do
+        not fit the data.
+    """
+    if name not in DATASETS:
+        raise ValueError(f"unknown dataset {name!r}; expected one of {', '.join(DATASETS)}")
+    num_windows(protocol)  # validate early
+    actions = parse_actions(actions, name) if isinstance(actions, (str, type(None))) else tuple(actions)
+    if name == "synthetic":
+        from data_utils.synthetic import synthetic_root, write_synthetic
+        if data_dir:
+            import os
+            if not os.path.isdir(os.path.join(data_dir, h36m.TOP)):
+                write_synthetic(data_dir, seed=synthetic_seed)
+            root = data_dir
+        else:
+            root = synthetic_root(synthetic_seed, cache_dir)
+    else:
+        root = data_dir
+    top = cmu.TOP if name == "cmu" else h36m.TOP
+    source = MotionSource(root, top)
+    skeleton = get_skeleton(name)
+    ncols = skeleton.num_dims
+    missing = []
+
+    if name == "cmu":
+        train_paths = [((a, t), cmu.train_relpath(a, t)) for a in actions for t in cmu.TRAIN_TRIALS]
+        # Walking has extra training trials in some releases: take what exists.
+        for a in actions:
+            t = cmu.TRAIN_TRIALS[-1] + 1
+            while source.locate(cmu.train_relpath(a, t)) is not None:
+                train_paths.append(((a, t), cmu.train_relpath(a, t)))
+                t += 1
+        test_paths = [((a, 1), cmu.test_relpath(a)) for a in actions]
+    else:
+        subjects = h36m.TRAIN_SUBJECTS
+        train_paths = [((s, a, sa), h36m.relpath(s, a, sa))
+                       for s in subjects for a in actions for sa in h36m.SUBACTIONS]
+        test_paths = [((h36m.TEST_SUBJECT, a, sa), h36m.relpath(h36m.TEST_SUBJECT, a, sa))
+                      for a in actions for sa in h36m.SUBACTIONS]
+
+    if not any(source.locate(rel) for _, rel in train_paths + test_paths):
+        raise DataError(
+            f"{source.path}: none of the expected {name} files found (looked for e.g. "
+            f"{top}/{(train_paths + test_paths)[0][1]}); is --data_dir the right archive or folder?")
+
+    train_raw = {}
+    if load_train or stats is None:
+        train_raw = _read_all(source, train_paths, ncols, cache_dir, missing)
+        if not train_raw and stats is None:
+            raise DataError(f"{source.path}: no training file of {name} found")
+    test_raw = _read_all(source, test_paths, ncols, cache_dir, missing)
+
+    if stats is None:
+        stats = compute_stats(list(train_raw.values()), name)
+    else:
+        if stats.num_raw_dims != ncols:
+            raise ValueError(
+                f"statistics have {stats.num_raw_dims} raw dims ({stats.dataset}); {name} "
+                f"data has {ncols}")
+        if _family(stats.dataset) != _family(name):
+            raise ValueError(
+                f"statistics belong to {stats.dataset!r}, the data is {name!r}")
+
+    train_names = [f"{top}/{rel}" for key, rel in train_paths if key in train_raw]
+    train_sequences = [stats.normalize(train_raw[key][::2]) for key, _ in train_paths
+                       if key in train_raw]
+
+    test, skipped = {}, {}
+    for a in actions:
+        if name == "cmu":
+            seq = test_raw.get((a, 1))
+            if seq is None:
+                skipped[a] = f"test file {top}/{cmu.test_relpath(a)} missing"
+                continue
+            seq = seq[::2]
+            if len(seq) < OBSERVED + HORIZON + 1:
+                skipped[a] = f"test file has only {len(seq)} frames at 25 Hz"
+                continue
+            starts = cmu_test_starts(len(seq), protocol, OBSERVED + HORIZON)
+            windows = np.stack([seq[s:s + OBSERVED + HORIZON] for s in starts])
+            subs = [1] * len(starts)
+            mask_from_window = True
+        else:
+            seqs = [test_raw.get((h36m.TEST_SUBJECT, a, sa)) for sa in h36m.SUBACTIONS]
+            absent = [h36m.relpath(h36m.TEST_SUBJECT, a, sa)
+                      for sa, s in zip(h36m.SUBACTIONS, seqs) if s is None]
+            if absent:
+                skipped[a] = "test file(s) missing: " + ", ".join(f"{top}/{p}" for p in absent)
+                continue
+            seqs = [s[::2] for s in seqs]
+            if min(len(s) for s in seqs) < 150 + 17:
+                skipped[a] = "S5 sequence too short for the protocol"
+                continue
+            draws = h36m_test_starts(len(seqs[0]), len(seqs[1]), protocol)
+            windows = np.stack([seqs[sa - 1][s:s + OBSERVED + HORIZON] for sa, s in draws])
+            starts = [s for _, s in draws]
+            subs = [sa for sa, _ in draws]
+            mask_from_window = False
+        norm = stats.normalize(windows)
+        # Round trip through the statistics, as the reference evaluation does.
+        round_trip = stats.unnormalize(norm)
+        test[a] = TestWindows(
+            observed=norm[:, :OBSERVED],
+            future_raw=round_trip[:, OBSERVED:],
+            mask_raw=round_trip if mask_from_window else round_trip[:, OBSERVED:],
+            observed_raw=round_trip[:, :OBSERVED],
+            starts=starts, subactions=subs)
+
+    return MotionDataset(name=name, protocol=protocol, skeleton=skeleton, stats=stats,
+                         actions=tuple(actions), train_sequences=train_sequences,
+                         train_names=train_names, test=test, skipped=skipped,
+                         missing_files=missing)
+
+
+def _family(name):
+    return "h36m" if name in ("h36m", "synthetic") else name

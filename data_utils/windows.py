@@ -1,0 +1,96 @@
+"""Test windows of the standard protocols and random training windows.
+
+Test protocols (DESIGN.md): a fresh ``numpy.random.RandomState(1234567890)`` per
+action. H3.6M ("srnn8", Martinez et al. 2017): starts ``randint(16, T - 150)``
+alternating between the lengths of S5 sub-action 1 and 2, window i on sub-action
+``i % 2 + 1``. CMU (Li et al. 2018): starts ``randint(0, n - 75)`` on the test
+file. ``"256"`` draws 256 windows the same way. Observed frames are
+``[s, s + 50)`` and ground truth ``[s + 50, s + 75)``.
+"""
+
+import numpy as np
+
+__all__ = ["PROTOCOLS", "TEST_SEED", "h36m_test_starts", "cmu_test_starts",
+           "TrainWindowSampler"]
+
+TEST_SEED = 1234567890
+PROTOCOLS = {"srnn8": 8, "256": 256}
+
+
+def num_windows(protocol):
+    try:
+        return PROTOCOLS[protocol]
+    except KeyError:
+        raise ValueError(
+            f"unknown protocol {protocol!r}; expected one of {sorted(PROTOCOLS)}") from None
+
+
+def h36m_test_starts(length_sub1, length_sub2, protocol="srnn8"):
+    """[(sub_action, start)] of the H3.6M protocol; lengths at 25 Hz."""
+    rng = np.random.RandomState(TEST_SEED)
+    lengths = (length_sub1, length_sub2)
+    out = []
+    for i in range(num_windows(protocol)):
+        sub = i % 2
+        out.append((sub + 1, int(rng.randint(16, lengths[sub] - 150))))
+    return out
+
+
+def cmu_test_starts(length, protocol="srnn8", window=75):
+    """[start] of the CMU protocol on a test file of ``length`` frames at 25 Hz."""
+    rng = np.random.RandomState(TEST_SEED)
+    return [int(rng.randint(0, length - window)) for _ in range(num_windows(protocol))]
+
+
+class TrainWindowSampler:
+    """Random training windows, reproducible for a seed and resumable.
+
+    Each batch is a pure function of ``(seed, step)``: a sequence is drawn
+    uniformly, then a start uniformly among its valid starts. The sampler's state
+    is just ``{"seed", "step"}``, so a resumed run that restores the step draws
+    exactly the stream an uninterrupted run would have drawn.
+
+    Args:
+      sequences: list of ``[T, D]`` arrays (normalised, 25 Hz).
+      seed: integer seed.
+      window: frames per window (50 observed + 25 future).
+    """
+
+    def __init__(self, sequences, seed=0, window=75):
+        self.window = int(window)
+        self.seed = int(seed)
+        self.step = 0
+        kept = [np.asarray(s, dtype=np.float32) for s in sequences if len(s) >= window]
+        if not kept:
+            raise ValueError(f"no training sequence has at least {window} frames")
+        self._data = np.concatenate(kept, axis=0)
+        lengths = np.array([len(s) for s in kept])
+        self._offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        self._num_starts = lengths - window + 1
+        self.num_dims = self._data.shape[1]
+
+    @property
+    def num_sequences(self):
+        return len(self._offsets)
+
+    def batch_at(self, step, batch_size):
+        """The batch ``[batch_size, window, D]`` of a given step (no state change)."""
+        rng = np.random.default_rng([self.seed, int(step)])
+        seq = rng.integers(0, self.num_sequences, size=batch_size)
+        start = self._offsets[seq] + (rng.random(batch_size) * self._num_starts[seq]).astype(np.int64)
+        idx = start[:, None] + np.arange(self.window)[None, :]
+        return self._data[idx]
+
+    def next_batch(self, batch_size):
+        out = self.batch_at(self.step, batch_size)
+        self.step += 1
+        return out
+
+    def get_state(self):
+        return {"seed": self.seed, "step": self.step}
+
+    def set_state(self, state):
+        if int(state["seed"]) != self.seed:
+            raise ValueError(
+                f"sampler state has seed {state['seed']}, this sampler uses {self.seed}")
+        self.step = int(state["step"])
