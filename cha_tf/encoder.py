@@ -1,0 +1,100 @@
+"""The convolutional hierarchical module (CHM): H1 -> H2 -> H3 -> FC(256)."""
+
+import keras
+from keras import ops
+
+from cha_tf.layers import HierarchicalConv1D
+
+__all__ = ["HierarchicalEncoder", "channel_groups"]
+
+
+def channel_groups(node_inputs, filters):
+    """Channel indices of a level's nodes, given which lower nodes each reads."""
+    return [[n * filters + c for n in nodes for c in range(filters)] for nodes in node_inputs]
+
+
+@keras.saving.register_keras_serializable(package="cha_tf")
+class HierarchicalEncoder(keras.layers.Layer):
+    """CHM: three hierarchical Conv1D levels and a fully connected layer.
+
+    Paper section 3.2 and Table 1. H1 has one node per bone (20 for H3.6M, 22
+    for CMU), H2 one node per body part (5), H3 one per half (2); their
+    groupings come from ``cha_tf.skeleton.build_hierarchy``. The H3 output
+    ``[batch, frames, 2 * h3_filters]`` is flattened into ``FC(units)``.
+
+    Args:
+      h1_inputs: per H1 node, the input dims it reads.
+      h2_inputs: per H2 node, the H1 nodes it reads.
+      h3_inputs: per H3 node, the H2 nodes it reads.
+      filters: (H1, H2, H3) filters per node, the paper's (64, 256, 320).
+      units: size of the output feature (256).
+      kernel_size, dropout, negative_slope: as in ``HierarchicalConv1D``.
+      feature_activation: activation of the output FC ("leaky_relu" or None).
+
+    Example:
+      >>> from cha_tf.skeleton import H36M, build_hierarchy
+      >>> h = build_hierarchy(H36M)
+      >>> enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs)
+      >>> enc(np.zeros((2, 50, 54), "float32")).shape
+      (2, 256)
+    """
+
+    def __init__(self, h1_inputs, h2_inputs, h3_inputs, filters=(64, 256, 320), units=256,
+                 kernel_size=5, dropout=0.2, negative_slope=0.2,
+                 feature_activation="leaky_relu", **kwargs):
+        super().__init__(**kwargs)
+        self.h1_inputs = [list(map(int, g)) for g in h1_inputs]
+        self.h2_inputs = [list(map(int, g)) for g in h2_inputs]
+        self.h3_inputs = [list(map(int, g)) for g in h3_inputs]
+        self.filters = tuple(int(f) for f in filters)
+        if len(self.filters) != 3:
+            raise ValueError(f"filters must hold 3 values (H1, H2, H3), got {filters}")
+        self.units = int(units)
+        self.kernel_size = int(kernel_size)
+        self.dropout = float(dropout)
+        self.negative_slope = float(negative_slope)
+        self.feature_activation = feature_activation
+        common = dict(kernel_size=self.kernel_size, dropout=self.dropout,
+                      negative_slope=self.negative_slope)
+        self.h1 = HierarchicalConv1D(self.h1_inputs, self.filters[0], name="h1", **common)
+        self.h2 = HierarchicalConv1D(channel_groups(self.h2_inputs, self.filters[0]),
+                                     self.filters[1], name="h2", **common)
+        self.h3 = HierarchicalConv1D(channel_groups(self.h3_inputs, self.filters[1]),
+                                     self.filters[2], name="h3", **common)
+        self.feature = keras.layers.Dense(self.units, name="feature")
+
+    def build(self, input_shape):
+        frames = input_shape[1]
+        if frames is None:
+            raise ValueError(f"{self.name}: the number of frames must be known, got {input_shape}")
+        self.h1.build(input_shape)
+        s1 = self.h1.compute_output_shape(input_shape)
+        self.h2.build(s1)
+        s2 = self.h2.compute_output_shape(s1)
+        self.h3.build(s2)
+        s3 = self.h3.compute_output_shape(s2)
+        self.feature.build((input_shape[0], frames * s3[-1]))
+
+    def call(self, inputs, training=None):
+        x = self.h1(inputs, training=training)
+        x = self.h2(x, training=training)
+        x = self.h3(x, training=training)
+        x = ops.reshape(x, (ops.shape(x)[0], -1))
+        x = self.feature(x)
+        if self.feature_activation == "leaky_relu":
+            x = ops.leaky_relu(x, negative_slope=self.negative_slope)
+        return x
+
+    def compute_output_shape(self, input_shape):
+        return (input_shape[0], self.units)
+
+    def get_config(self):
+        config = super().get_config()
+        config.update({
+            "h1_inputs": self.h1_inputs, "h2_inputs": self.h2_inputs,
+            "h3_inputs": self.h3_inputs, "filters": list(self.filters), "units": self.units,
+            "kernel_size": self.kernel_size, "dropout": self.dropout,
+            "negative_slope": self.negative_slope,
+            "feature_activation": self.feature_activation,
+        })
+        return config

@@ -1,0 +1,162 @@
+"""CHA: the convolutional hierarchical autoencoder with recursive rollout."""
+
+import keras
+from keras import ops
+
+from cha_tf.cem_encoder import ConvEncoder2D
+from cha_tf.encoder import HierarchicalEncoder
+from cha_tf.losses import d_loss, l2_penalty
+from cha_tf.skeleton import build_hierarchy, get_skeleton
+
+__all__ = ["CHA"]
+
+
+@keras.saving.register_keras_serializable(package="cha_tf")
+class CHA(keras.Model):
+    """The convolutional hierarchical autoencoder (paper section 3.3, Eq. 1 to 5).
+
+    A long-term encoder reads all observed frames (``V_l = E_l(X)``, Eq. 1), a
+    short-term encoder the last ``short_window`` frames (``V_s^t = E_s(X_C^t)``,
+    Eq. 2); the concatenated features (Eq. 3) go through a decoder of two fully
+    connected layers whose output is added to the current frame (the residual
+    link of Eq. 5). The short window then slides over the predicted frame and
+    the step repeats ``horizon`` times.
+
+    Inputs are normalised frames restricted to the used dims: ``[batch,
+    observed_frames, len(used_dims)]``; outputs ``[batch, horizon, len(used_dims)]``.
+
+    Args:
+      skeleton: ``"h36m"`` or ``"cmu"`` (``"synthetic"`` uses the H3.6M tree).
+      used_dims: the raw dims the model sees (from the training statistics);
+        defaults to the skeleton's standard 54 / 70.
+      observed_frames: seed length n (50).
+      short_window: C, frames of the short-term encoder (20).
+      horizon: predicted frames m (25).
+      filters: (H1, H2, H3) filters per node (64, 256, 320).
+      feature_units: size of each encoder's feature (256).
+      decoder_units: hidden size of the decoder (256).
+      kernel_size: temporal kernel (5).
+      dropout: drop rate after each H level (0.2; the paper's 0.8 is keep prob).
+      negative_slope: LeakyReLU slope (0.2).
+      eta: D-loss decay (0.9), Eq. 11.
+      l2: weight of the L2 term, Eq. 10 (the paper gives no value).
+      distance: D-loss frame distance, ``"l2"`` or ``"l1"``.
+      encoder_type: ``"chm"`` (this paper) or ``"cem"`` (the 2D-convolution
+        encoder of Li et al. 2018, for comparisons only).
+
+    Example:
+      >>> model = CHA(skeleton="h36m")
+      >>> model(np.zeros((2, 50, 54), "float32")).shape
+      (2, 25, 54)
+    """
+
+    def __init__(self, skeleton="h36m", used_dims=None, observed_frames=50, short_window=20,
+                 horizon=25, filters=(64, 256, 320), feature_units=256, decoder_units=256,
+                 kernel_size=5, dropout=0.2, negative_slope=0.2, eta=0.9, l2=1e-5,
+                 distance="l2", encoder_type="chm", **kwargs):
+        super().__init__(**kwargs)
+        sk = get_skeleton(skeleton)
+        self.skeleton = skeleton
+        self.used_dims = [int(d) for d in (sk.used_dims if used_dims is None else used_dims)]
+        self.observed_frames = int(observed_frames)
+        self.short_window = int(short_window)
+        self.horizon = int(horizon)
+        if not 0 < self.short_window <= self.observed_frames:
+            raise ValueError(
+                f"short_window must be in 1..observed_frames ({self.observed_frames}), "
+                f"got {short_window}")
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be positive, got {horizon}")
+        self.filters = tuple(int(f) for f in filters)
+        self.feature_units = int(feature_units)
+        self.decoder_units = int(decoder_units)
+        self.kernel_size = int(kernel_size)
+        self.dropout = float(dropout)
+        self.negative_slope = float(negative_slope)
+        self.eta = float(eta)
+        self.l2 = float(l2)
+        self.distance = distance
+        self.encoder_type = encoder_type
+        self.num_dims = len(self.used_dims)
+
+        if encoder_type == "chm":
+            h = build_hierarchy(sk, self.used_dims)
+            self.hierarchy = h
+
+            def make(name):
+                return HierarchicalEncoder(
+                    h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=self.filters,
+                    units=self.feature_units, kernel_size=self.kernel_size,
+                    dropout=self.dropout, negative_slope=self.negative_slope, name=name)
+        elif encoder_type == "cem":
+            def make(name):
+                return ConvEncoder2D(units=self.feature_units, dropout=self.dropout,
+                                     negative_slope=self.negative_slope, name=name)
+        else:
+            raise ValueError(f"encoder_type must be 'chm' or 'cem', got {encoder_type!r}")
+        self.long_encoder = make("long_encoder")
+        self.short_encoder = make("short_encoder")
+        self.decoder_hidden = keras.layers.Dense(self.decoder_units, name="decoder_hidden")
+        self.decoder_output = keras.layers.Dense(self.num_dims, name="decoder_output")
+
+    def build(self, input_shape):
+        self._check_shape(input_shape)
+        batch = input_shape[0]
+        self.long_encoder.build((batch, self.observed_frames, self.num_dims))
+        self.short_encoder.build((batch, self.short_window, self.num_dims))
+        self.decoder_hidden.build((batch, 2 * self.feature_units))
+        self.decoder_output.build((batch, self.decoder_units))
+        self.built = True
+
+    def _check_shape(self, shape):
+        shape = tuple(shape)
+        if len(shape) != 3 or shape[1] != self.observed_frames or shape[2] != self.num_dims:
+            raise ValueError(
+                f"CHA expects normalised frames [batch, {self.observed_frames}, "
+                f"{self.num_dims}], got shape {shape}")
+
+    def decode_step(self, long_feature, window, training=None):
+        """One step of Eq. 4/5: the frame after ``window``'s last frame."""
+        short_feature = self.short_encoder(window, training=training)
+        h = self.decoder_hidden(ops.concatenate([long_feature, short_feature], axis=-1))
+        h = ops.leaky_relu(h, negative_slope=self.negative_slope)
+        return window[:, -1, :] + self.decoder_output(h)
+
+    def call(self, inputs, training=None):
+        self._check_shape(inputs.shape)
+        long_feature = self.long_encoder(inputs, training=training)
+        window = inputs[:, -self.short_window:, :]
+        frames = []
+        for _ in range(self.horizon):
+            frame = self.decode_step(long_feature, window, training=training)
+            frames.append(frame)
+            window = ops.concatenate([window[:, 1:, :], frame[:, None, :]], axis=1)
+        return ops.stack(frames, axis=1)
+
+    def compute_output_shape(self, input_shape):
+        return (input_shape[0], self.horizon, self.num_dims)
+
+    def prediction_loss(self, y_true, y_pred):
+        """Per-example D-loss (Eq. 11), ``[batch]``."""
+        return d_loss(y_true, y_pred, self.eta, self.distance)
+
+    def regularization_loss(self):
+        """Eq. 10's L2 term over every kernel (biases excluded)."""
+        kernels = [w for w in self.trainable_weights if "bias" not in w.path]
+        return l2_penalty(kernels, self.l2)
+
+    def get_config(self):
+        return {
+            "name": self.name, "trainable": self.trainable,
+            "skeleton": self.skeleton, "used_dims": self.used_dims,
+            "observed_frames": self.observed_frames, "short_window": self.short_window,
+            "horizon": self.horizon, "filters": list(self.filters),
+            "feature_units": self.feature_units, "decoder_units": self.decoder_units,
+            "kernel_size": self.kernel_size, "dropout": self.dropout,
+            "negative_slope": self.negative_slope, "eta": self.eta, "l2": self.l2,
+            "distance": self.distance, "encoder_type": self.encoder_type,
+        }
+
+    @classmethod
+    def from_config(cls, config):
+        return cls(**config)

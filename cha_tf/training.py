@@ -1,0 +1,330 @@
+"""The custom training loop: one ``tf.function`` step under a tf.distribute strategy.
+
+Why not ``model.fit``: with TF 2.21+/Keras 3.16, ``fit`` under
+MultiWorkerMirroredStrategy lets PerReplica values reach Keras and fails, while
+a loop that computes gradients inside ``strategy.run`` and applies them with the
+Keras optimizer (which all-reduces them) works on one device, several devices
+and several workers alike.
+
+The loop checkpoints model, optimizer, step (which is the whole window
+sampler state, see ``data_utils.windows.TrainWindowSampler``) with
+``tf.train.CheckpointManager``, resumes automatically, saves on SIGTERM/SIGINT,
+stops on a non-finite loss without overwriting the last good checkpoint, and
+writes TensorBoard scalars.
+"""
+
+import json
+import math
+import os
+import signal
+import time
+
+import keras
+import numpy as np
+import tensorflow as tf
+
+from cha_tf.predictors import keras_predictor
+
+__all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest",
+           "split_cpu_devices"]
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite."""
+
+
+def split_cpu_devices(n):
+    """Expose the CPU as ``n`` logical devices (to run MirroredStrategy on a CPU)."""
+    if n and n > 1:
+        cpus = tf.config.list_physical_devices("CPU")
+        tf.config.set_logical_device_configuration(
+            cpus[0], [tf.config.LogicalDeviceConfiguration() for _ in range(n)])
+
+
+def make_strategy(name):
+    """``default`` | ``mirrored`` | ``multi_worker`` (reads ``TF_CONFIG``)."""
+    if name == "default":
+        return tf.distribute.get_strategy()
+    if name == "mirrored":
+        gpus = tf.config.list_logical_devices("GPU")
+        devices = [d.name for d in gpus] or [d.name for d in tf.config.list_logical_devices("CPU")]
+        return tf.distribute.MirroredStrategy(devices=devices)
+    if name == "multi_worker":
+        if not os.environ.get("TF_CONFIG"):
+            raise ValueError("--strategy=multi_worker needs the TF_CONFIG environment variable")
+        return tf.distribute.MultiWorkerMirroredStrategy()
+    raise ValueError(f"unknown strategy {name!r}; expected default, mirrored or multi_worker")
+
+
+def worker_info():
+    """(task type, index, is_chief) from ``TF_CONFIG`` (chief when unset)."""
+    cfg = json.loads(os.environ.get("TF_CONFIG") or "{}")
+    task = cfg.get("task", {})
+    ttype, index = task.get("type", "chief"), int(task.get("index", 0))
+    cluster = cfg.get("cluster", {})
+    is_chief = ttype == "chief" or (ttype == "worker" and index == 0 and "chief" not in cluster)
+    return ttype, index, is_chief
+
+
+def restore_latest(checkpoint, manager, log=print):
+    """Restore the newest readable checkpoint; returns its path or None.
+
+    A checkpoint that cannot be read (e.g. the machine died while it was being
+    copied elsewhere, or a file was truncated) is reported and skipped in favour
+    of the one before it.
+    """
+    for path in reversed(manager.checkpoints):
+        try:
+            checkpoint.restore(path).assert_existing_objects_matched()
+            return path
+        except (tf.errors.OpError, AssertionError, ValueError) as e:
+            log(f"warning: checkpoint {path} is unreadable ({type(e).__name__}: "
+                f"{str(e).splitlines()[0][:200]}); trying the previous one")
+    return None
+
+
+class Trainer:
+    """Trains a model built by ``model_fn`` on windows from ``sampler``.
+
+    Args:
+      model_fn: builds the (unbuilt) CHA model; called under the strategy scope.
+      sampler: a ``TrainWindowSampler`` (``batch_at(step, batch)`` and ``window``).
+      model_dir: checkpoints go to ``model_dir/checkpoints``, TensorBoard logs to
+        ``model_dir/logs``, per-step metrics to ``model_dir/metrics.jsonl``.
+      observed_frames: frames of each window given to the model.
+      learning_rate, batch_size, iterations: Adam, global batch, total steps.
+      checkpoint_every, eval_every, log_every: intervals in steps (0 = never).
+      evaluate_fn: ``predictor -> result dict`` (``data_utils.evaluate``), run
+        every ``eval_every`` steps and at the end.
+      strategy: a ``tf.distribute.Strategy``.
+      max_to_keep: checkpoints kept.
+      jit_compile: compile the step with XLA.
+    """
+
+    def __init__(self, model_fn, sampler, model_dir, observed_frames=50, learning_rate=5e-5,
+                 batch_size=16, iterations=1000, checkpoint_every=100, eval_every=0,
+                 log_every=10, evaluate_fn=None, strategy=None, max_to_keep=5,
+                 jit_compile=False, log=None):
+        self.sampler = sampler
+        self.model_dir = model_dir
+        self.observed_frames = observed_frames
+        self.batch_size = int(batch_size)
+        self.iterations = int(iterations)
+        self.checkpoint_every = int(checkpoint_every)
+        self.eval_every = int(eval_every)
+        self.log_every = max(1, int(log_every))
+        self.evaluate_fn = evaluate_fn
+        self.strategy = strategy or tf.distribute.get_strategy()
+        self.log = log or (lambda msg: print(msg, flush=True))
+        _, self.worker_index, self.is_chief = worker_info()
+        replicas = self.strategy.num_replicas_in_sync
+        if self.batch_size % replicas:
+            raise ValueError(
+                f"--batch={self.batch_size} is not divisible by the {replicas} replicas")
+        self.per_replica_batch = self.batch_size // replicas
+        self._stop_signal = None
+
+        with self.strategy.scope():
+            self.model = model_fn()
+            self.model.build((None, observed_frames, sampler.num_dims))
+            self.optimizer = keras.optimizers.Adam(learning_rate=learning_rate)
+            self.optimizer.build(self.model.trainable_variables)
+            self.step = tf.Variable(0, dtype=tf.int64, trainable=False, name="step")
+        self.checkpoint = tf.train.Checkpoint(model=self.model, optimizer=self.optimizer,
+                                              step=self.step)
+        ckpt_dir = os.path.join(model_dir, "checkpoints")
+        if not self.is_chief:  # other workers keep their own copy
+            ckpt_dir = os.path.join(model_dir, f"worker-{self.worker_index}", "checkpoints")
+        self.manager = tf.train.CheckpointManager(self.checkpoint, ckpt_dir,
+                                                  max_to_keep=max_to_keep)
+        self._train_step = self._make_train_step(jit_compile)
+
+    # ----------------------------------------------------------------- input
+    def _dataset_fn(self, start_step):
+        sampler, per, window = self.sampler, self.per_replica_batch, self.sampler.window
+        dims = sampler.num_dims
+
+        def fn(ctx):
+            replicas_here = self.strategy.num_replicas_in_sync // ctx.num_input_pipelines
+            first = ctx.input_pipeline_id * replicas_here
+
+            def draw(step, k):
+                batch = sampler.batch_at(int(step), self.batch_size)
+                return batch[(first + int(k)) * per:(first + int(k) + 1) * per]
+
+            def element(step, k):
+                x = tf.numpy_function(draw, [step, k], tf.float32, stateful=False)
+                x.set_shape((per, window, dims))
+                return x
+
+            steps = tf.data.Dataset.range(start_step, self.iterations)
+            ds = steps.flat_map(lambda s: tf.data.Dataset.range(replicas_here).map(
+                lambda k: (s, k)))
+            ds = ds.map(element, num_parallel_calls=1, deterministic=True)
+            options = tf.data.Options()
+            options.experimental_distribute.auto_shard_policy = (
+                tf.data.experimental.AutoShardPolicy.OFF)
+            return ds.with_options(options).prefetch(4)
+
+        return self.strategy.distribute_datasets_from_function(fn)
+
+    # ------------------------------------------------------------------ step
+    def _make_train_step(self, jit_compile):
+        model, optimizer, n_obs = self.model, self.optimizer, self.observed_frames
+        global_batch = float(self.batch_size)
+        replicas = float(self.strategy.num_replicas_in_sync)
+
+        def replica_step(batch):
+            observed, future = batch[:, :n_obs], batch[:, n_obs:]
+            with tf.GradientTape() as tape:
+                pred = model(observed, training=True)
+                per_example = model.prediction_loss(future, pred)
+                data_loss = tf.reduce_sum(per_example) / global_batch
+                reg = model.regularization_loss()
+                loss = data_loss + reg / replicas
+            variables = model.trainable_variables
+            grads = tape.gradient(loss, variables)
+            optimizer.apply_gradients(zip(grads, variables))
+            return data_loss, reg / replicas
+
+        compiled_step = tf.function(replica_step, jit_compile=True) if jit_compile else replica_step
+
+        @tf.function
+        def train_step(iterator):
+            data_loss, reg = self.strategy.run(compiled_step, args=(next(iterator),))
+            sum_ = tf.distribute.ReduceOp.SUM
+            return (self.strategy.reduce(sum_, data_loss, axis=None),
+                    self.strategy.reduce(sum_, reg, axis=None))
+
+        return train_step
+
+    # ------------------------------------------------------------- signals
+    def _on_signal(self, signum, frame):
+        self._stop_signal = signal.Signals(signum).name
+
+    def _install_signals(self):
+        previous = {}
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                previous[sig] = signal.signal(sig, self._on_signal)
+            except ValueError:  # not the main thread
+                pass
+        return previous
+
+    # ------------------------------------------------------------- running
+    def restore(self):
+        path = restore_latest(self.checkpoint, self.manager, self.log)
+        if path:
+            self.log(f"resumed from {path} at step {int(self.step.numpy())}")
+        elif self.manager.checkpoints:
+            raise RuntimeError(
+                f"no readable checkpoint in {self.manager.directory}; move it away to start over")
+        return path
+
+    def save(self):
+        path = self.manager.save(checkpoint_number=int(self.step.numpy()))
+        return path
+
+    def evaluate(self, step, writer):
+        if not self.evaluate_fn:
+            return None
+        result = self.evaluate_fn(keras_predictor(self.model))
+        result["step"] = int(step)
+        if self.is_chief:
+            with open(os.path.join(self.model_dir, "eval_history.jsonl"), "a") as f:
+                f.write(json.dumps(result) + "\n")
+            if writer is not None:
+                with writer.as_default(step=step):
+                    for name, entry in list(result["actions"].items()) + [
+                            ("average", result["average"])]:
+                        for ms, v in zip(result["horizons_ms"], entry.get("mean", [])):
+                            tf.summary.scalar(f"eval_{result['protocol']}/{name}/{ms}ms", v)
+                writer.flush()
+        avg = result["average"].get("mean")
+        if avg:
+            self.log(f"eval step {step}: average Euler error "
+                     + " ".join(f"{ms}ms={v:.3f}" for ms, v in zip(result["horizons_ms"], avg)))
+        return result
+
+    def run(self):
+        """Train to ``iterations``; returns a summary dict (``status`` says how it ended)."""
+        self.restore()
+        start = int(self.step.numpy())
+        if start >= self.iterations:
+            self.log(f"already at step {start} >= --iterations={self.iterations}; nothing to do")
+            return {"status": "complete", "step": start}
+        writer = None
+        if self.is_chief:
+            writer = tf.summary.create_file_writer(os.path.join(self.model_dir, "logs"))
+        metrics_path = os.path.join(self.model_dir, "metrics.jsonl")
+        iterator = iter(self._dataset_fn(start))
+        previous = self._install_signals()
+        status, t0 = "complete", time.time()
+        timed_from, timed_t = None, None
+        try:
+            for step in range(start, self.iterations):
+                data_loss, reg = self._train_step(iterator)
+                loss = float(data_loss.numpy())
+                reg = float(reg.numpy())
+                if not math.isfinite(loss) or not math.isfinite(reg):
+                    last = self.manager.latest_checkpoint
+                    raise TrainingDiverged(
+                        f"loss became non-finite at step {step + 1} (D-loss {loss}, L2 term "
+                        f"{reg}); stopping without saving. Last good checkpoint: "
+                        f"{last or 'none'}. Try a lower --lr.")
+                self.step.assign(step + 1)
+                done = step + 1
+                if timed_from is None and done - start >= 2:  # skip tracing
+                    timed_from, timed_t = done, time.time()
+                if done % self.log_every == 0 or done == self.iterations:
+                    now = time.time()
+                    rate = None
+                    if timed_from is not None and done > timed_from:
+                        rate = (done - timed_from) * self.batch_size / (now - timed_t)
+                    left = ((self.iterations - done) * self.batch_size / rate) if rate else None
+                    self.log(f"step {done}/{self.iterations}  loss {loss:.4f}  l2 {reg:.4f}  "
+                             + (f"{rate:.1f} samples/s  ETA {_fmt(left)}" if rate else "warming up"))
+                    if self.is_chief:
+                        with open(metrics_path, "a") as f:
+                            f.write(json.dumps({"step": done, "loss": loss, "l2": reg,
+                                                "samples_per_s": rate,
+                                                "time": now}) + "\n")
+                        with writer.as_default(step=done):
+                            tf.summary.scalar("train/d_loss", loss)
+                            tf.summary.scalar("train/l2", reg)
+                            if rate:
+                                tf.summary.scalar("train/samples_per_second", rate)
+                if self.checkpoint_every and done % self.checkpoint_every == 0:
+                    self.save()
+                if self.eval_every and done % self.eval_every == 0:
+                    self.evaluate(done, writer)
+                if self._stop_signal:
+                    status = "interrupted"
+                    break
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        step = int(self.step.numpy())
+        if self.manager.latest_checkpoint is None or not self.manager.latest_checkpoint.endswith(
+                f"-{step}"):
+            self.save()
+        elapsed = time.time() - t0
+        if status == "interrupted":
+            self.log(f"stopped by {self._stop_signal} at step {step}; checkpoint saved to "
+                     f"{self.manager.latest_checkpoint}; run the same command to resume")
+        elif self.eval_every and step % self.eval_every != 0:
+            self.evaluate(step, writer)
+        if writer is not None:
+            writer.flush()
+        rate = None
+        if timed_from is not None and step > timed_from:
+            rate = (step - timed_from) * self.batch_size / (time.time() - timed_t)
+        return {"status": status, "step": step, "seconds": elapsed, "samples_per_second": rate,
+                "checkpoint": self.manager.latest_checkpoint}
+
+
+def _fmt(seconds):
+    if seconds is None:
+        return "?"
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"

@@ -1,0 +1,176 @@
+"""Train CHA: ``python train.py --dataset=h36m --data_dir=PATH --model_dir=RUN``.
+
+Flags map onto library calls only: ``data_utils.load_dataset`` for the data,
+``cha_tf.CHA`` for the model, ``cha_tf.training.Trainer`` for the loop. Rerun
+the same command to resume from the last checkpoint in ``--model_dir``.
+"""
+
+import os
+import sys
+import time
+
+from absl import app, flags
+
+FLAGS = flags.FLAGS
+
+_DATASET = flags.DEFINE_enum("dataset", "h36m", ["h36m", "cmu", "synthetic"], "Dataset to train on.")
+_DATA_DIR = flags.DEFINE_string(
+    "data_dir", None, "The dataset's .zip archive or extracted folder (optional for synthetic).")
+_MODEL_DIR = flags.DEFINE_string(
+    "model_dir", None, "Run directory: checkpoints, TensorBoard logs, config.json, stats.json.")
+_LR = flags.DEFINE_float("lr", 5e-5, "Adam learning rate (paper: 5e-5).")
+_BATCH = flags.DEFINE_integer("batch", 16, "Global batch size, split across replicas (paper: 16).")
+_ITERATIONS = flags.DEFINE_integer("iterations", 20000, "Total training steps.")
+_ETA = flags.DEFINE_float("eta", 0.9, "D-loss decay eta of Eq. 11 (paper: 0.9).")
+_L2 = flags.DEFINE_float("l2", 1e-5, "Weight lambda of the L2 term of Eq. 10 (paper: no value).")
+_DROPOUT = flags.DEFINE_float("dropout", 0.2, "Drop rate after each H level (paper keep 0.8).")
+_DISTANCE = flags.DEFINE_enum("distance", "l2", ["l2", "l1"], "D-loss frame distance.")
+_SHORT_WINDOW = flags.DEFINE_integer("short_window", 20, "Frames of the short-term encoder (C).")
+_ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actions to train on.")
+_SEED = flags.DEFINE_integer("seed", 0, "Seed of initialisation, dropout and the window sampler.")
+_CHECKPOINT_EVERY = flags.DEFINE_integer("checkpoint_every", 100, "Steps between checkpoints.")
+_EVAL_EVERY = flags.DEFINE_integer(
+    "eval_every", 500, "Steps between test-protocol evaluations (0: only at the end).")
+_LOG_EVERY = flags.DEFINE_integer("log_every", 10, "Steps between progress lines.")
+_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"],
+                              "Test protocol of the periodic evaluation.")
+_STRATEGY = flags.DEFINE_enum("strategy", "default", ["default", "mirrored", "multi_worker"],
+                              "tf.distribute strategy; multi_worker reads TF_CONFIG.")
+_NUM_CPU_DEVICES = flags.DEFINE_integer(
+    "num_cpu_devices", 0, "Split the CPU into this many logical devices (for --strategy=mirrored "
+    "on a machine without GPUs).")
+_DETERMINISTIC = flags.DEFINE_bool(
+    "deterministic", False, "Deterministic ops, so an interrupted and resumed run ends with the "
+    "same weights as an uninterrupted one (slower).")
+_JIT = flags.DEFINE_bool("jit_compile", False, "Compile the training step with XLA.")
+_THREADS = flags.DEFINE_integer("threads", 0, "Intra-op threads (0: TensorFlow's default).")
+_CACHE_DIR = flags.DEFINE_string("cache_dir", None, "Parse cache (default ~/.cache/cha_tf).")
+_SYNTHETIC_SEED = flags.DEFINE_integer("synthetic_seed", 0, "Seed of the synthetic dataset.")
+
+
+def _validate():
+    """Contradictory or out-of-range flags fail before any work starts."""
+    errors = []
+    if not _MODEL_DIR.value:
+        errors.append("--model_dir is required")
+    if _DATASET.value != "synthetic" and not _DATA_DIR.value:
+        errors.append(f"--data_dir is required for --dataset={_DATASET.value}")
+    for holder, low in ((_BATCH, 1), (_ITERATIONS, 1), (_CHECKPOINT_EVERY, 0), (_EVAL_EVERY, 0),
+                        (_LOG_EVERY, 1), (_NUM_CPU_DEVICES, 0), (_THREADS, 0),
+                        (_SHORT_WINDOW, 1)):
+        if holder.value < low:
+            errors.append(f"--{holder.name}={holder.value} must be >= {low}")
+    if not _LR.value > 0:
+        errors.append(f"--lr={_LR.value} must be > 0")
+    if not 0 < _ETA.value <= 1:
+        errors.append(f"--eta={_ETA.value} must be in (0, 1]")
+    if _L2.value < 0:
+        errors.append(f"--l2={_L2.value} must be >= 0")
+    if not 0 <= _DROPOUT.value < 1:
+        errors.append(f"--dropout={_DROPOUT.value} must be in [0, 1)")
+    if _SHORT_WINDOW.value > 50:
+        errors.append(f"--short_window={_SHORT_WINDOW.value} exceeds the 50 observed frames")
+    if _NUM_CPU_DEVICES.value > 1 and _STRATEGY.value != "mirrored":
+        errors.append("--num_cpu_devices only applies to --strategy=mirrored")
+    if _STRATEGY.value == "multi_worker" and not os.environ.get("TF_CONFIG"):
+        errors.append("--strategy=multi_worker needs TF_CONFIG set for every worker")
+    if _STRATEGY.value != "multi_worker" and os.environ.get("TF_CONFIG"):
+        errors.append("TF_CONFIG is set but --strategy is not multi_worker")
+    if _DATA_DIR.value and not os.path.exists(_DATA_DIR.value):
+        errors.append(f"--data_dir={_DATA_DIR.value} does not exist")
+    if errors:
+        raise app.UsageError("; ".join(errors))
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    _validate()
+
+    # Heavy imports after flag validation, so a bad flag fails fast.
+    import keras
+    import tensorflow as tf
+
+    import cha_tf
+    import data_utils
+    from cha_tf import run_config
+    from cha_tf.model import CHA
+    from cha_tf.training import Trainer, TrainingDiverged, make_strategy, split_cpu_devices
+    from data_utils.windows import TrainWindowSampler
+
+    split_cpu_devices(_NUM_CPU_DEVICES.value)
+    if _THREADS.value:
+        tf.config.threading.set_intra_op_parallelism_threads(_THREADS.value)
+    keras.utils.set_random_seed(_SEED.value)
+    if _DETERMINISTIC.value:
+        tf.config.experimental.enable_op_determinism()
+
+    model_dir = os.path.abspath(_MODEL_DIR.value)
+    flag_values = {f.name: f.value for f in FLAGS.get_key_flags_for_module(sys.argv[0])}
+    config_path = os.path.join(model_dir, run_config.CONFIG_FILE)
+    stats_path = os.path.join(model_dir, run_config.STATS_FILE)
+    stats = None
+    if os.path.isfile(config_path):
+        previous = run_config.read_run_config(model_dir)
+        changed = [k for k in run_config.RESUME_KEYS
+                   if previous["flags"].get(k) != flag_values.get(k)]
+        if changed:
+            raise app.UsageError(
+                f"{model_dir} holds a run with different settings ("
+                + ", ".join(f"--{k}={previous['flags'].get(k)} there, {flag_values.get(k)} now"
+                            for k in changed)
+                + "); use a new --model_dir or the same flags to resume")
+        stats = data_utils.NormStats.load(stats_path)
+
+    strategy = make_strategy(_STRATEGY.value)
+    print(f"loading {_DATASET.value} from {_DATA_DIR.value or 'the synthetic cache'} ...",
+          flush=True)
+    t = time.time()
+    dataset = data_utils.load_dataset(
+        _DATASET.value, _DATA_DIR.value, actions=_ACTIONS.value, protocol=_PROTOCOL.value,
+        stats=stats, cache_dir=_CACHE_DIR.value, synthetic_seed=_SYNTHETIC_SEED.value)
+    print(f"loaded {len(dataset.train_sequences)} training sequences, "
+          f"{dataset.stats.num_used_dims} used dims, test actions: {', '.join(dataset.test)} "
+          f"({time.time() - t:.1f}s); skipped: {dataset.skipped or 'none'}", flush=True)
+
+    sampler = TrainWindowSampler(dataset.train_sequences, seed=_SEED.value, window=75)
+    model_kwargs = dict(skeleton=_DATASET.value, used_dims=dataset.stats.used_dims.tolist(),
+                        short_window=_SHORT_WINDOW.value, dropout=_DROPOUT.value, eta=_ETA.value,
+                        l2=_L2.value, distance=_DISTANCE.value)
+
+    def evaluate_fn(predictor):
+        return data_utils.evaluate(predictor, dataset, model_name="CHA (this run)",
+                                   with_mpjpe=False)
+
+    trainer = Trainer(lambda: CHA(**model_kwargs), sampler, model_dir,
+                      learning_rate=_LR.value, batch_size=_BATCH.value,
+                      iterations=_ITERATIONS.value, checkpoint_every=_CHECKPOINT_EVERY.value,
+                      eval_every=_EVAL_EVERY.value, log_every=_LOG_EVERY.value,
+                      evaluate_fn=evaluate_fn, strategy=strategy, jit_compile=_JIT.value)
+    if trainer.is_chief:
+        os.makedirs(model_dir, exist_ok=True)
+        if stats is None:
+            dataset.stats.save(stats_path)
+        commit, dirty = run_config.git_commit()
+        run_config.write_json_atomic(config_path, {
+            "flags": flag_values, "command": sys.argv, "model": trainer.model.get_config(),
+            "package_version": cha_tf.__version__, "git_commit": commit, "git_dirty": dirty,
+            "tensorflow": tf.__version__, "keras": keras.__version__,
+            "train_files": dataset.train_names, "missing_files": dataset.missing_files,
+            "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "replicas": strategy.num_replicas_in_sync})
+    print(f"model: {trainer.model.count_params():,} parameters; {strategy.num_replicas_in_sync} "
+          f"replica(s); model_dir {model_dir}", flush=True)
+    try:
+        summary = trainer.run()
+    except TrainingDiverged as e:
+        print(f"error: {e}", file=sys.stderr, flush=True)
+        return 1
+    print(f"finished: {summary['status']} at step {summary['step']}"
+          + (f", {summary['samples_per_second']:.1f} samples/s" if summary.get(
+              "samples_per_second") else ""), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    app.run(main)
