@@ -55,3 +55,53 @@ def git_commit(path=None):
         return commit, dirty
     except (OSError, subprocess.SubprocessError):
         return None, None
+
+
+def read_stats(model_dir):
+    """The run's normalisation statistics as a dict (mean, std, used_dims, dataset)."""
+    path = os.path.join(model_dir, STATS_FILE)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path} is missing: the run's statistics travel with it")
+    with open(path) as f:
+        return json.load(f)
+
+
+def load_run(model_dir, checkpoint=None):
+    """Rebuild a trained CHA from its run directory.
+
+    Args:
+      model_dir: the ``--model_dir`` of ``train.py``.
+      checkpoint: a step number (``ckpt-N``), a checkpoint path, or None for
+        the latest.
+
+    Returns:
+      ``(model, stats_dict, config, checkpoint_path)``.
+    """
+    import tensorflow as tf
+
+    from cha_tf.model import CHA
+
+    config = read_run_config(model_dir)
+    stats = read_stats(model_dir)
+    model = CHA.from_config(config["model"])
+    model.build((None, model.observed_frames, model.num_dims))
+    ckpt_dir = os.path.join(model_dir, "checkpoints")
+    if checkpoint is None:
+        path = tf.train.latest_checkpoint(ckpt_dir)
+        if path is None:
+            raise FileNotFoundError(f"no checkpoint in {ckpt_dir}")
+    elif str(checkpoint).isdigit():
+        path = os.path.join(ckpt_dir, f"ckpt-{int(checkpoint)}")
+        if not tf.io.gfile.exists(path + ".index"):
+            available = sorted(
+                int(p.rsplit("-", 1)[1].split(".")[0])
+                for p in tf.io.gfile.glob(os.path.join(ckpt_dir, "ckpt-*.index")))
+            raise FileNotFoundError(
+                f"--checkpoint={checkpoint}: {path} does not exist; available steps: {available}")
+    else:
+        path = str(checkpoint)
+    tf.train.Checkpoint(model=model).restore(path).expect_partial().assert_existing_objects_matched()
+    if len(stats["used_dims"]) != model.num_dims:
+        raise ValueError(
+            f"{model_dir}: statistics use {len(stats['used_dims'])} dims, the model {model.num_dims}")
+    return model, stats, config, path

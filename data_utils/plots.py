@@ -1,0 +1,131 @@
+"""Pictures of predicted motion (paper Fig. 4 to 6) and error-versus-horizon plots.
+
+Drawn with matplotlib from forward kinematics; no Keras here.
+"""
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib import animation  # noqa: E402
+import numpy as np  # noqa: E402
+
+from data_utils.kinematics import forward_kinematics  # noqa: E402
+
+__all__ = ["plot_strip", "plot_gif", "plot_error_curves"]
+
+
+def _bones(skeleton, positions):
+    """Parent-child pairs worth drawing (skip zero-length bones)."""
+    pairs = []
+    for j, p in enumerate(skeleton.parents):
+        if p >= 0 and np.linalg.norm(skeleton.offsets_array()[j]) > 1e-6:
+            pairs.append((p, j))
+    return pairs
+
+
+def _side(skeleton, j):
+    name = skeleton.joint_names[j].lower()
+    return "left" if name.startswith("left") or name.startswith("l") and not name.startswith(
+        "lower") else "right"
+
+
+def _draw(ax, skeleton, pos, left, right):
+    for p, j in _bones(skeleton, pos):
+        color = left if _side(skeleton, j) == "left" else right
+        # Data axes: x, z (up is y in the H3.6M frame after the usual swap).
+        ax.plot([pos[p, 0], pos[j, 0]], [pos[p, 2], pos[j, 2]], [pos[p, 1], pos[j, 1]],
+                color=color, lw=2)
+
+
+def _setup(ax, center, radius=800):
+    ax.set_xlim(center[0] - radius, center[0] + radius)
+    ax.set_ylim(center[2] - radius, center[2] + radius)
+    ax.set_zlim(center[1] - radius, center[1] + radius)
+    ax.set_axis_off()
+    ax.view_init(elev=10, azim=-70)
+
+
+def plot_strip(path, observed_raw, true_raw, pred_raw, skeleton, title="", every=3):
+    """A PNG strip: last observed frames, then ground truth (top) and prediction (bottom)."""
+    true_pos = forward_kinematics(true_raw, skeleton)
+    pred_pos = forward_kinematics(pred_raw, skeleton)
+    obs_pos = forward_kinematics(observed_raw[-4:], skeleton)
+    frames = list(range(0, true_pos.shape[0], every))
+    cols = len(obs_pos) + len(frames)
+    fig = plt.figure(figsize=(1.6 * cols, 4.2))
+    center = obs_pos[-1, 0]
+    for row, (label, seq, colors) in enumerate(
+            [("ground truth", true_pos, ("#1f77b4", "#d62728")),
+             ("prediction", pred_pos, ("#9b59b6", "#2ecc71"))]):
+        for c in range(cols):
+            ax = fig.add_subplot(2, cols, row * cols + c + 1, projection="3d")
+            if c < len(obs_pos):
+                _draw(ax, skeleton, obs_pos[c], "#7f7f7f", "#bfbfbf")
+                ax.set_title(f"obs {c - len(obs_pos) + 1}", fontsize=7)
+            else:
+                k = frames[c - len(obs_pos)]
+                _draw(ax, skeleton, seq[k], *colors)
+                ax.set_title(f"{label[:5]} {(k + 1) * 40} ms", fontsize=7)
+            _setup(ax, center)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def plot_gif(path, observed_raw, true_raw, pred_raw, skeleton, title="", fps=12):
+    """An animated GIF: observed frames, then ground truth beside the prediction."""
+    obs = forward_kinematics(observed_raw, skeleton)
+    true_pos = forward_kinematics(true_raw, skeleton)
+    pred_pos = forward_kinematics(pred_raw, skeleton)
+    fig = plt.figure(figsize=(6, 3.2))
+    axes = [fig.add_subplot(1, 2, i + 1, projection="3d") for i in range(2)]
+    center = obs[-1, 0]
+    n_obs = obs.shape[0]
+
+    def update(i):
+        for ax in axes:
+            ax.cla()
+        if i < n_obs:
+            for ax in axes:
+                _draw(ax, skeleton, obs[i], "#7f7f7f", "#bfbfbf")
+            label = f"observed frame {i + 1}/{n_obs}"
+        else:
+            k = i - n_obs
+            _draw(axes[0], skeleton, true_pos[k], "#1f77b4", "#d62728")
+            _draw(axes[1], skeleton, pred_pos[k], "#9b59b6", "#2ecc71")
+            label = f"+{(k + 1) * 40} ms"
+        axes[0].set_title("ground truth", fontsize=8)
+        axes[1].set_title("prediction", fontsize=8)
+        for ax in axes:
+            _setup(ax, center)
+        fig.suptitle(f"{title}  {label}", fontsize=8)
+        return []
+
+    anim = animation.FuncAnimation(fig, update, frames=n_obs + true_pos.shape[0])
+    anim.save(path, writer=animation.PillowWriter(fps=fps))
+    plt.close(fig)
+    return path
+
+
+def plot_error_curves(path, curves, title=""):
+    """Error against horizon; ``curves`` = {label: (horizons_ms, values)}."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, (ms, values) in curves.items():
+        pts = [(m, v) for m, v in zip(ms, values) if v is not None]
+        if pts:
+            ax.plot(*zip(*pts), marker="o", label=label,
+                    ls="--" if "paper" in label else "-")
+    ax.set_xlabel("prediction horizon (ms)")
+    ax.set_ylabel("Euler-angle error")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,122 @@
+"""Published numbers of the paper and the comparison tables of ``eval.py``."""
+
+import json
+import math
+import os
+
+__all__ = ["load_published", "published_rows", "comparison_tables", "render_markdown",
+           "render_terminal"]
+
+_PUBLISHED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "published_results.json")
+
+
+def load_published():
+    """The paper's Tables 2 to 7 (``data_utils/published_results.json``)."""
+    with open(_PUBLISHED) as f:
+        return json.load(f)
+
+
+def published_rows(dataset, action, horizons_ms):
+    """{model: ([value or None per horizon], [tables])} for one action."""
+    pub = load_published()
+    family = "h36m" if dataset in ("h36m", "synthetic") else dataset
+    out = {}
+    if dataset == "synthetic":
+        return out
+    for model in pub["models"]:
+        values = [None] * len(horizons_ms)
+        tables = []
+        for row in pub["rows"]:
+            if row["dataset"] != family or row["model"] != model or row["action"] != action:
+                continue
+            for ms, v in zip(row["ms"], row["values"]):
+                if ms in horizons_ms and v is not None:
+                    values[horizons_ms.index(ms)] = v
+            tables.append(row["table"])
+        if tables:
+            out[model] = (values, sorted(set(tables)))
+    return out
+
+
+def comparison_tables(result, baselines=None):
+    """Rows per action (and the average) for the model, baselines and the paper.
+
+    Returns ``[(title, horizons, rows, notes)]`` with rows ``(label, values, stderrs)``.
+    """
+    horizons = result["horizons_ms"]
+    tables = []
+    names = list(result["actions"]) + (["average"] if result["average"] else [])
+    for action in names:
+        entry = result["actions"].get(action) or result["average"]
+        rows = [(result["model"], entry["mean"], entry.get("stderr"))]
+        for bname, b in (baselines or {}).items():
+            be = b["actions"].get(action) if action != "average" else b["average"]
+            if be:
+                rows.append((bname, be["mean"], be.get("stderr")))
+        notes = []
+        for model, (values, srcs) in published_rows(result["dataset"], action, horizons).items():
+            rows.append((f"{model} (paper, {', '.join(srcs)})", values, None))
+        if entry.get("mpjpe_mm"):
+            notes.append("MPJPE (mm), " + result["model"] + ": " + ", ".join(
+                f"{ms}ms {v:.1f}" for ms, v in zip(horizons, entry["mpjpe_mm"])))
+        if action == "average":
+            scored = result["average"].get("actions", [])
+            notes.append(f"average over the {len(scored)} scored actions ({', '.join(scored)}); "
+                         "the paper's averages cover all actions of the dataset")
+        tables.append((action, horizons, rows, notes))
+    return tables
+
+
+def _best(rows, j):
+    vals = [r[1][j] for r in rows if r[1][j] is not None and not math.isnan(r[1][j])]
+    return min(vals) if vals else None
+
+
+def _cell(v, se, best, bold):
+    if v is None:
+        return "n/a"
+    s = f"{v:.3f}" if se is None else f"{v:.3f} ± {se:.3f}"
+    if best is not None and round(v, 2) == round(best, 2):
+        s = f"**{s}**" if bold else f"{s} *"
+    return s
+
+
+def render_markdown(result, baselines=None, title=None):
+    """The comparison as markdown; the best (lowest, to 2 decimals) per column in bold."""
+    lines = [f"# {title or result['model']}: {result['dataset']}, protocol {result['protocol']}",
+             "", "Euler-angle error (mean ± standard error over windows); lowest per column "
+             "in **bold**; n/a: the paper has no value.", ""]
+    for action, horizons, rows, notes in comparison_tables(result, baselines):
+        lines += [f"## {action}", "", "| model | " + " | ".join(f"{ms} ms" for ms in horizons) + " |",
+                  "|---" * (len(horizons) + 1) + "|"]
+        for label, values, ses in rows:
+            cells = [_cell(v, None if ses is None else ses[j], _best(rows, j), True)
+                     for j, v in enumerate(values)]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines += [""] + [f"{n}" for n in notes] + ([""] if notes else [])
+    if result.get("skipped"):
+        lines += ["## not scored", ""] + [f"- {a}: {why}" for a, why in result["skipped"].items()] + [""]
+    if result.get("missing_files"):
+        lines += [f"Missing files ({len(result['missing_files'])}): "
+                  + ", ".join(result["missing_files"]), ""]
+    return "\n".join(lines)
+
+
+def render_terminal(result, baselines=None):
+    """Plain-text tables for the terminal; the best per column is starred."""
+    out = []
+    for action, horizons, rows, notes in comparison_tables(result, baselines):
+        width = max(len(r[0]) for r in rows) + 2
+        out.append(f"\n{action}")
+        out.append(" " * width + "".join(f"{ms:>8}" for ms in horizons))
+        for label, values, _ in rows:
+            cells = []
+            for j, v in enumerate(values):
+                best = _best(rows, j)
+                mark = "*" if v is not None and best is not None and round(v, 2) == round(best, 2) else " "
+                cells.append(f"{'n/a':>7} " if v is None else f"{v:7.3f}{mark}")
+            out.append(f"{label:<{width}}" + "".join(cells))
+        out += [f"  {n}" for n in notes]
+    if result.get("skipped"):
+        out.append("\nnot scored: " + "; ".join(f"{a} ({why})" for a, why in result["skipped"].items()))
+    return "\n".join(out)

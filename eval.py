@@ -1,0 +1,147 @@
+"""Score a model or a baseline with the standard protocol and compare with the paper.
+
+  python eval.py --dataset=h36m --data_dir=h3.6m.zip --baseline=zero_velocity
+  python eval.py --model_dir=RUN --data_dir=h3.6m.zip [--checkpoint=N] --protocol=256
+  python eval.py --saved_model=EXPORT/1 --data_dir=h3.6m.zip --plot_dir=plots
+
+The dataset and statistics of a trained model come from its run directory
+(or the SavedModel's metadata); they are never recomputed from other data.
+"""
+
+import json
+import os
+import sys
+
+from absl import app, flags
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+_DATASET = flags.DEFINE_enum("dataset", None, ["h36m", "cmu", "synthetic"],
+                             "Dataset (default: the trained model's own).")
+_DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder.")
+_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"],
+                              "srnn8: the 8 windows per action of the paper; 256: 256 windows.")
+_BASELINE = flags.DEFINE_enum("baseline", None, ["zero_velocity"],
+                              "Score a baseline instead of a model.")
+_MODEL_DIR = flags.DEFINE_string("model_dir", None, "A train.py run directory.")
+_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Step N of the run (default latest).")
+_SAVED_MODEL = flags.DEFINE_string("saved_model", None, "An exported EXPORT_DIR/VERSION.")
+_ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actions.")
+_OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the result JSON here.")
+_OUTPUT_MD = flags.DEFINE_string("output_md", None, "Write the markdown tables here.")
+_PLOT_DIR = flags.DEFINE_string("plot_dir", None, "Write skeleton strips, GIFs and the error "
+                                "plot here.")
+_PLOT_ACTIONS = flags.DEFINE_string("plot_actions", "walking",
+                                    "Comma list of actions to draw (with --plot_dir).")
+_PLOT_WINDOWS = flags.DEFINE_string("plot_windows", "0", "Comma list of window indices to draw.")
+_CACHE_DIR = flags.DEFINE_string("cache_dir", None, "Parse cache (default ~/.cache/cha_tf).")
+
+
+def _atomic_write(path, text):
+    import tempfile
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    sources = [n for n, v in (("--baseline", _BASELINE.value), ("--model_dir", _MODEL_DIR.value),
+                              ("--saved_model", _SAVED_MODEL.value)) if v]
+    if len(sources) != 1:
+        raise app.UsageError("give exactly one of --baseline, --model_dir, --saved_model"
+                             + (f" (got {', '.join(sources)})" if sources else ""))
+    if _CHECKPOINT.value and not _MODEL_DIR.value:
+        raise app.UsageError("--checkpoint needs --model_dir")
+    if _BASELINE.value and not _DATASET.value:
+        raise app.UsageError("--baseline needs --dataset")
+
+    import data_utils
+    from data_utils import report
+
+    stats, predictor, model_name, dataset_name = None, None, None, _DATASET.value
+    if _MODEL_DIR.value:
+        from cha_tf import run_config
+        from cha_tf.predictors import keras_predictor
+        model, stats_dict, config, path = run_config.load_run(_MODEL_DIR.value, _CHECKPOINT.value)
+        trained_on = config["flags"]["dataset"]
+        stats = data_utils.NormStats.from_dict(stats_dict)
+        predictor = keras_predictor(model)
+        model_name = f"CHA ({os.path.basename(os.path.normpath(_MODEL_DIR.value))}, {os.path.basename(path)})"
+        print(f"loaded {path} ({trained_on}, {model.num_dims} dims)", flush=True)
+    elif _SAVED_MODEL.value:
+        from cha_tf.export import read_metadata
+        from cha_tf.predictors import saved_model_predictor
+        meta = read_metadata(_SAVED_MODEL.value)
+        trained_on = meta["dataset"]
+        stats = data_utils.NormStats.from_dict(meta["stats"])
+        predictor = saved_model_predictor(_SAVED_MODEL.value)
+        model_name = f"CHA (SavedModel {_SAVED_MODEL.value})"
+    else:
+        predictor = data_utils.zero_velocity_predictor
+        model_name = "zero-velocity"
+        trained_on = None
+    if trained_on:
+        if dataset_name and data_utils.datasets._family(dataset_name) != data_utils.datasets._family(trained_on):
+            raise app.UsageError(
+                f"the model was trained on {trained_on}; --dataset={dataset_name} does not match")
+        dataset_name = dataset_name or trained_on
+    if dataset_name != "synthetic" and not _DATA_DIR.value:
+        raise app.UsageError(f"--data_dir is required for --dataset={dataset_name}")
+
+    dataset = data_utils.load_dataset(dataset_name, _DATA_DIR.value, actions=_ACTIONS.value,
+                                      protocol=_PROTOCOL.value, stats=stats,
+                                      cache_dir=_CACHE_DIR.value, load_train=stats is None)
+    result, preds = data_utils.evaluate(predictor, dataset, model_name=model_name,
+                                        return_predictions=True)
+    baselines = {}
+    if not _BASELINE.value:
+        zv = data_utils.evaluate(data_utils.zero_velocity_predictor, dataset,
+                                 model_name="zero-velocity")
+        baselines["zero-velocity"] = zv
+        result["baselines"] = {"zero_velocity": {"actions": zv["actions"], "average": zv["average"]}}
+    print(report.render_terminal(result, baselines), flush=True)
+    if _OUTPUT_JSON.value:
+        _atomic_write(_OUTPUT_JSON.value, json.dumps(result, indent=1))
+        print(f"wrote {_OUTPUT_JSON.value}")
+    if _OUTPUT_MD.value:
+        _atomic_write(_OUTPUT_MD.value, report.render_markdown(result, baselines))
+        print(f"wrote {_OUTPUT_MD.value}")
+    if _PLOT_DIR.value:
+        from data_utils import plots
+        os.makedirs(_PLOT_DIR.value, exist_ok=True)
+        windows = [int(w) for w in _PLOT_WINDOWS.value.split(",") if w.strip()]
+        for action in [a.strip() for a in _PLOT_ACTIONS.value.split(",") if a.strip()]:
+            if action not in dataset.test:
+                print(f"warning: cannot plot {action}: not scored "
+                      f"({dataset.skipped.get(action, 'not in this dataset')})", file=sys.stderr)
+                continue
+            tw = dataset.test[action]
+            for w in windows:
+                if not 0 <= w < tw.observed.shape[0]:
+                    raise app.UsageError(f"--plot_windows: {action} has windows 0..{tw.observed.shape[0] - 1}")
+                stem = os.path.join(_PLOT_DIR.value, f"{dataset_name}_{action}_w{w}")
+                title = f"{model_name}: {action}, window {w}"
+                plots.plot_strip(stem + ".png", tw.observed_raw[w], tw.future_raw[w],
+                                 preds[action][w], dataset.skeleton, title)
+                plots.plot_gif(stem + ".gif", tw.observed_raw[w], tw.future_raw[w],
+                               preds[action][w], dataset.skeleton, title)
+                print(f"wrote {stem}.png and {stem}.gif")
+        curves = {model_name: (result["horizons_ms"], result["average"].get("mean", []))}
+        for b, r in baselines.items():
+            curves[b] = (r["horizons_ms"], r["average"].get("mean", []))
+        for model, (values, srcs) in report.published_rows(dataset_name, "average", result["horizons_ms"]).items():
+            curves[f"{model} (paper, all actions)"] = (result["horizons_ms"], values)
+        path = os.path.join(_PLOT_DIR.value, f"{dataset_name}_error_vs_horizon_{_PROTOCOL.value}.png")
+        plots.plot_error_curves(path, curves, f"{dataset_name}, protocol {_PROTOCOL.value}, "
+                                "average over scored actions")
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    app.run(main)

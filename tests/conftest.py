@@ -1,0 +1,65 @@
+"""Shared pytest configuration: the realdata marker, caches and small helpers."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+
+def pytest_configure(config):
+    # A session-wide cache keeps tests from writing to the user's home folder.
+    if "CHA_CACHE_DIR" not in os.environ:
+        import tempfile
+        os.environ["CHA_CACHE_DIR"] = tempfile.mkdtemp(prefix="cha_tf_test_cache_")
+
+
+def pytest_collection_modifyitems(config, items):
+    if os.environ.get("CHA_DATA_DIR"):
+        return
+    skip = pytest.mark.skip(reason="CHA_DATA_DIR is unset: real-data tests skipped")
+    for item in items:
+        if "realdata" in item.keywords:
+            item.add_marker(skip)
+
+
+def _archive(name):
+    path = os.path.join(os.environ.get("CHA_DATA_DIR", ""), name)
+    if not os.path.exists(path):
+        pytest.skip(f"{path} not found")
+    return path
+
+
+@pytest.fixture
+def h36m_zip():
+    return _archive("h3.6m.zip")
+
+
+@pytest.fixture
+def cmu_zip():
+    return _archive("cmu_mocap.zip")
+
+
+@pytest.fixture(scope="session")
+def synthetic_dataset():
+    import data_utils
+    return data_utils.load_dataset("synthetic")
+
+
+def run_script(args, timeout=600, env=None, check=True):
+    """Run a script of the project in a subprocess; returns CompletedProcess."""
+    full_env = dict(os.environ)
+    full_env.update(env or {})
+    full_env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    proc = subprocess.run([sys.executable] + list(args), cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout, env=full_env)
+    if check and proc.returncode != 0:
+        raise AssertionError(
+            f"{' '.join(args)} exited {proc.returncode}\nstdout:\n{proc.stdout[-4000:]}\n"
+            f"stderr:\n{proc.stderr[-4000:]}")
+    return proc

@@ -1,0 +1,118 @@
+import logging
+import os
+import time
+import zipfile
+
+import numpy as np
+import pytest
+
+import data_utils
+from data_utils.io import DataError, MotionSource, read_motion
+
+
+def _write(path, rows):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        for r in rows:
+            f.write(",".join(str(v) for v in r) + "\n")
+
+
+def _tiny_h36m(root, frames=400, seed=0):
+    """A full H3.6M-layout tree for one action from the synthetic generator."""
+    from data_utils.synthetic import write_synthetic
+    return write_synthetic(str(root), seed=seed, num_frames=frames)
+
+
+def test_folder_and_zip_read_the_same(tmp_path):
+    top = _tiny_h36m(tmp_path / "d")
+    archive = tmp_path / "h3.6m.zip"
+    with zipfile.ZipFile(archive, "w") as z:
+        for dirpath, _, files in os.walk(top):
+            for fn in files:
+                full = os.path.join(dirpath, fn)
+                z.write(full, os.path.relpath(full, tmp_path / "d"))
+    a = data_utils.load_dataset("h36m", str(top), actions="walking", cache_dir="")
+    b = data_utils.load_dataset("h36m", str(archive), actions="walking", cache_dir="")
+    c = data_utils.load_dataset("h36m", str(tmp_path / "d"), actions="walking", cache_dir="")
+    assert len(a.train_sequences) == len(b.train_sequences) == len(c.train_sequences) == 12
+    for x, y in zip(a.train_sequences, b.train_sequences):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.test["walking"].observed, b.test["walking"].observed)
+
+
+def test_missing_file_is_warned_recorded_and_skipped(tmp_path, caplog):
+    top = _tiny_h36m(tmp_path)
+    os.remove(os.path.join(top, "dataset", "S5", "eating_2.txt"))
+    os.remove(os.path.join(top, "dataset", "S8", "walking_1.txt"))
+    with caplog.at_level(logging.WARNING, logger="data_utils"):
+        ds = data_utils.load_dataset("h36m", top, actions="walking,eating", cache_dir="")
+    assert "eating" not in ds.test and "walking" in ds.test
+    assert "eating_2.txt" in ds.skipped["eating"]
+    assert "h3.6m/dataset/S8/walking_1.txt" in ds.missing_files
+    assert "h3.6m/dataset/S5/eating_2.txt" in ds.missing_files
+    assert any("S8/walking_1.txt" in r.getMessage() for r in caplog.records)
+    result = data_utils.evaluate(data_utils.zero_velocity_predictor, ds, with_mpjpe=False)
+    assert "eating" in result["skipped"] and "h3.6m/dataset/S8/walking_1.txt" in result[
+        "missing_files"]
+
+
+def test_path_without_expected_files_is_an_error(tmp_path):
+    _write(str(tmp_path / "unrelated" / "notes.txt"), [[1, 2, 3]])
+    with pytest.raises(DataError, match="none of the expected h36m files"):
+        data_utils.load_dataset("h36m", str(tmp_path), cache_dir="")
+    with pytest.raises(DataError, match="does not exist"):
+        data_utils.load_dataset("h36m", str(tmp_path / "nope"), cache_dir="")
+
+
+@pytest.mark.parametrize("bad_line, message", [
+    ("1.0,2.0", "line 3: expected 99 comma-separated values, found 2"),
+    (",".join(["0.5"] * 98 + ["abc"]), "line 3: non-numeric value 'abc'"),
+    (",".join(["0.5"] * 98 + ["nan"]), "line 3: non-finite value"),
+    (",".join(["inf"] + ["0.5"] * 98), "line 3: non-finite value"),
+])
+def test_malformed_lines_name_file_and_line(tmp_path, bad_line, message):
+    path = tmp_path / "h3.6m" / "dataset" / "S1" / "walking_1.txt"
+    good = ",".join(["0.1"] * 99)
+    os.makedirs(path.parent)
+    path.write_text("\n".join([good, good, bad_line, good]) + "\n")
+    src = MotionSource(str(tmp_path), "h3.6m")
+    name = src.locate("dataset/S1/walking_1.txt")
+    with pytest.raises(DataError) as e:
+        read_motion(src, name, 99, cache_dir="")
+    assert message in str(e.value) and "walking_1.txt" in str(e.value)
+
+
+def test_cache_is_used_and_invalidated_when_source_changes(tmp_path):
+    path = tmp_path / "h3.6m" / "dataset" / "S1" / "walking_1.txt"
+    _write(str(path), [[0.1] * 99, [0.2] * 99])
+    cache = tmp_path / "cache"
+    src = MotionSource(str(tmp_path), "h3.6m")
+    name = src.locate("dataset/S1/walking_1.txt")
+    a = read_motion(src, name, 99, cache_dir=str(cache))
+    assert len(list((cache / "parsed").iterdir())) == 1
+    np.testing.assert_array_equal(read_motion(src, name, 99, cache_dir=str(cache)), a)
+    time.sleep(0.01)
+    _write(str(path), [[0.3] * 99, [0.4] * 99, [0.5] * 99])
+    b = read_motion(MotionSource(str(tmp_path), "h3.6m"), name, 99, cache_dir=str(cache))
+    assert b.shape == (3, 99) and b[0, 0] == 0.3
+
+
+@pytest.mark.realdata
+def test_real_h36m_loads_in_seconds_and_has_54_dims(h36m_zip):
+    t = time.time()
+    data_utils.load_dataset("h36m", h36m_zip)  # fills the cache
+    t = time.time()
+    ds = data_utils.load_dataset("h36m", h36m_zip)
+    assert time.time() - t < 20
+    assert ds.stats.num_used_dims == 54
+    assert sorted(ds.skipped) == ["directions", "discussion", "sittingdown", "waiting"]
+    assert len(ds.test) == 11
+    assert "h3.6m/dataset/S7/smoking_1.txt" in ds.missing_files
+
+
+@pytest.mark.realdata
+def test_real_cmu_has_70_dims(cmu_zip):
+    ds = data_utils.load_dataset("cmu", cmu_zip)
+    assert ds.stats.num_used_dims == 70
+    assert sorted(ds.skipped) == ["basketball_signal", "directing_traffic"]
+    assert "washwindow" in ds.test
