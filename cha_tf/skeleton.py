@@ -146,12 +146,17 @@ def build_hierarchy(skeleton, used_dims=None):
         h1_bones.append(tuple(nodes[key]))
 
     # Each bone belongs to the parts whose root-to-end path contains its child
-    # joint; a bone on several paths belongs to the trunk.
+    # joint (or, for a bone past every end such as a finger, the nearest
+    # ancestor on a path); a bone on several paths belongs to the trunk.
     part_paths = {part: set(skeleton.path_to_root(skeleton.joint_index(end)))
                   for part, end in skeleton.part_ends.items()}
+    on_a_path = set().union(*part_paths.values())
     h2 = {part: [] for part in PART_ORDER}
     for n, key in enumerate(node_keys):
-        owners = [part for part in PART_ORDER if key in part_paths[part]]
+        j = key
+        while j not in on_a_path and j != -1:
+            j = skeleton.parents[j]
+        owners = [part for part in PART_ORDER if j in part_paths[part]]
         if not owners:
             raise ValueError(
                 f"{skeleton.name}: bone to {skeleton.joint_names[key]} lies in no body part")

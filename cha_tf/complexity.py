@@ -1,0 +1,144 @@
+"""Parameters and multiply-adds of CHM and CEM under the paper's formulas (section 4.4).
+
+  python -m cha_tf.complexity --dataset=h36m [--json]
+
+Eq. 12/13 (computation of a 2D conv layer / an H level, bias included):
+``A = M1 * M2 * Cout * ((K1*K2 + 1) * Cin + (Cin - 1))``, and for an H level
+the same with M2 replaced by its nodes, each with its own ``Cin``.
+Eq. 17/18 (parameters): ``B = K1 * K2 * Cin * Cout`` per conv / per node.
+Eq. 15/19 (fully connected, no bias): ``M1 * M2 * Cout * F`` for CEM and
+``M1 * Cout * F`` for CHM, where CHM's ``Cout`` is the width of the flattened
+H3 output (2 nodes x 320). The report also counts the parameters of the Keras
+layers actually built (biases included) and the multiply-adds of one full CHA
+forecast (long encoder once, short encoder and decoder 25 times).
+"""
+
+import json
+
+from cha_tf.skeleton import build_hierarchy, get_skeleton
+
+__all__ = ["chm_layers", "cem_layers", "report", "PAPER"]
+
+PAPER = {"cem_mult_adds": 1240e6, "chm_mult_adds": 302e6, "compute_ratio": 4.1,
+         "cem_params": 177e6, "chm_params": 11e6, "param_ratio": 15.1}
+
+
+def _conv_cost(m, cin, cout, k):
+    return m * cout * ((k + 1) * cin + (cin - 1))
+
+
+def chm_layers(skeleton="h36m", used_dims=None, frames=50, filters=(64, 256, 320), units=256,
+               kernel=5):
+    """Per-layer ``{name, nodes, cin, cout, mult_adds, params}`` of one CHM encoder."""
+    sk = get_skeleton(skeleton)
+    h = build_hierarchy(sk, used_dims)
+    level_cin = [
+        [len(g) for g in h.h1_inputs],
+        [len(g) * filters[0] for g in h.h2_inputs],
+        [len(g) * filters[1] for g in h.h3_inputs],
+    ]
+    layers = []
+    for i, (cins, cout) in enumerate(zip(level_cin, filters)):
+        layers.append({
+            "name": f"H{i + 1}", "nodes": len(cins), "cin": cins, "cout": cout,
+            "mult_adds": sum(_conv_cost(frames, c, cout, kernel) for c in cins),
+            "params": sum(kernel * c * cout for c in cins)})
+    width = len(h.h3_inputs) * filters[2]
+    layers.append({"name": "FC", "nodes": 1, "cin": [frames * width], "cout": units,
+                   "mult_adds": frames * width * units, "params": frames * width * units})
+    return layers
+
+
+def cem_layers(num_dims=54, frames=50, filters=(64, 128, 256), kernel=(2, 7), units=256):
+    """Per-layer costs of the 2D-conv encoder (stride 1, 'same', as the paper simplifies)."""
+    k = kernel[0] * kernel[1]
+    layers, cin = [], 1
+    for i, cout in enumerate(filters):
+        layers.append({"name": f"conv{i + 1}", "nodes": 1, "cin": [cin], "cout": cout,
+                       "mult_adds": frames * num_dims * cout * ((k + 1) * cin + (cin - 1)),
+                       "params": k * cin * cout})
+        cin = cout
+    fc = frames * num_dims * cin * units
+    layers.append({"name": "FC", "nodes": 1, "cin": [frames * num_dims * cin], "cout": units,
+                   "mult_adds": fc, "params": fc})
+    return layers
+
+
+def _keras_params(skeleton):
+    import numpy as np
+
+    from cha_tf.cem_encoder import ConvEncoder2D
+    from cha_tf.encoder import HierarchicalEncoder
+    sk = get_skeleton(skeleton)
+    h = build_hierarchy(sk)
+    d = len(sk.used_dims)
+    chm = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs)
+    chm.build((None, 50, d))
+    cem = ConvEncoder2D()
+    cem.build((None, 50, d))
+    del np
+    return int(chm.count_params()), int(cem.count_params())
+
+
+def forecast_mult_adds(skeleton="h36m", observed=50, window=20, horizon=25):
+    """Multiply-adds of one 25-frame CHA forecast (formula costs, per sample)."""
+    long_enc = sum(l["mult_adds"] for l in chm_layers(skeleton, frames=observed))
+    short_enc = sum(l["mult_adds"] for l in chm_layers(skeleton, frames=window))
+    d = len(get_skeleton(skeleton).used_dims)
+    decoder = 2 * 256 * 256 + 256 * d
+    return long_enc + horizon * (short_enc + decoder)
+
+
+def report(skeleton="h36m", with_keras=True):
+    d = len(get_skeleton(skeleton).used_dims)
+    chm, cem = chm_layers(skeleton), cem_layers(d)
+    out = {"dataset": skeleton, "chm_layers": chm, "cem_layers": cem,
+           "chm_mult_adds": sum(l["mult_adds"] for l in chm),
+           "cem_mult_adds": sum(l["mult_adds"] for l in cem),
+           "chm_params": sum(l["params"] for l in chm),
+           "cem_params": sum(l["params"] for l in cem),
+           "forecast_mult_adds": forecast_mult_adds(skeleton), "paper": PAPER}
+    out["compute_ratio"] = out["cem_mult_adds"] / out["chm_mult_adds"]
+    out["param_ratio"] = out["cem_params"] / out["chm_params"]
+    if with_keras:
+        out["keras_chm_params"], out["keras_cem_params"] = _keras_params(skeleton)
+    return out
+
+
+def format_report(r):
+    lines = [f"Complexity of one 50-frame encoder, {r['dataset']} (paper section 4.4)", ""]
+    for title, key in (("CHM (this paper)", "chm_layers"), ("CEM (Li et al. 2018)", "cem_layers")):
+        lines.append(f"{title}:")
+        lines.append(f"  {'layer':<6}{'nodes':>6}{'Cin':>14}{'Cout':>6}{'mult-adds':>16}{'params':>14}")
+        for l in r[key]:
+            cin = str(l["cin"][0]) if len(set(l["cin"])) == 1 else f"{min(l['cin'])}-{max(l['cin'])}"
+            lines.append(f"  {l['name']:<6}{l['nodes']:>6}{cin:>14}{l['cout']:>6}"
+                         f"{l['mult_adds']:>16,}{l['params']:>14,}")
+    p = r["paper"]
+    lines += ["", f"{'':<28}{'ours':>14}{'paper':>14}",
+              f"{'CEM mult-adds':<28}{r['cem_mult_adds'] / 1e6:>13.0f}M{p['cem_mult_adds'] / 1e6:>13.0f}M",
+              f"{'CHM mult-adds':<28}{r['chm_mult_adds'] / 1e6:>13.0f}M{p['chm_mult_adds'] / 1e6:>13.0f}M",
+              f"{'compute ratio CEM/CHM':<28}{r['compute_ratio']:>14.2f}{p['compute_ratio']:>14.1f}",
+              f"{'CEM parameters':<28}{r['cem_params'] / 1e6:>13.1f}M{p['cem_params'] / 1e6:>13.0f}M",
+              f"{'CHM parameters':<28}{r['chm_params'] / 1e6:>13.2f}M{p['chm_params'] / 1e6:>13.0f}M",
+              f"{'parameter ratio CEM/CHM':<28}{r['param_ratio']:>14.2f}{p['param_ratio']:>14.1f}"]
+    if "keras_chm_params" in r:
+        lines += [f"{'Keras CHM encoder params':<28}{r['keras_chm_params']:>14,}  (biases included)",
+                  f"{'Keras CEM encoder params':<28}{r['keras_cem_params']:>14,}  (biases included)"]
+    lines.append(f"{'one 25-frame CHA forecast':<28}{r['forecast_mult_adds'] / 1e6:>13.0f}M mult-adds")
+    return "\n".join(lines)
+
+
+def main(argv):
+    del argv
+    r = report(FLAGS.dataset, with_keras=FLAGS.keras)
+    print(json.dumps(r, indent=1) if FLAGS.json else format_report(r))
+
+
+if __name__ == "__main__":
+    from absl import app, flags
+    flags.DEFINE_enum("dataset", "h36m", ["h36m", "cmu"], "Skeleton to analyse.")
+    flags.DEFINE_bool("json", False, "Print JSON instead of a table.")
+    flags.DEFINE_bool("keras", True, "Also build the Keras encoders and count their parameters.")
+    FLAGS = flags.FLAGS
+    app.run(main)

@@ -1,0 +1,182 @@
+"""SavedModel export for TF Serving, with normalisation inside the graph.
+
+  python -m cha_tf.export --model_dir=RUN --export_dir=BASE [--version=N] [--checkpoint=S]
+
+writes ``BASE/N/`` (the next free integer by default, never an existing one)
+with two signatures:
+
+- ``serving_default``: ``seed`` float32 ``[batch, 50, 99]`` raw expmap frames
+  (117 for CMU) -> ``prediction`` ``[batch, 25, 99]`` raw frames. The used dims'
+  normalisation and the restore of the dropped dims (at their training mean)
+  happen inside the graph, so a client needs no statistics.
+- ``predict_normalized``: ``observed`` ``[batch, 50, d]`` normalised used dims ->
+  ``prediction`` ``[batch, 25, d]``, for research use.
+
+Metadata (dataset, horizon, frame rate, observed frames, statistics) is stored
+as the asset ``assets/metadata.json`` and as variables readable after loading.
+The export is written to a temporary folder beside ``BASE/N`` and renamed into
+place only when complete, so TF Serving never sees a half-written version.
+"""
+
+import json
+import os
+import shutil
+import tempfile
+
+import numpy as np
+import tensorflow as tf
+
+__all__ = ["ServingModule", "export_model", "export_run", "next_version", "read_metadata"]
+
+METADATA_ASSET = "metadata.json"
+FRAME_RATE_HZ = 25.0
+
+
+class ServingModule(tf.Module):
+    """Wraps a CHA model with its statistics behind explicit serving signatures."""
+
+    def __init__(self, model, stats, dataset, metadata_path):
+        super().__init__(name="cha_serving")
+        self.model = model
+        mean = np.asarray(stats["mean"], np.float32)
+        std = np.asarray(stats["std"], np.float32)
+        used = np.asarray(stats["used_dims"], np.int32)
+        self.num_raw_dims = int(mean.shape[0])
+        self.num_used_dims = int(used.shape[0])
+        self.observed_frames_value = int(model.observed_frames)
+        self._used = tf.constant(used)
+        self._mean_used = tf.constant(mean[used])
+        self._std_used = tf.constant(std[used])
+        select = np.zeros((used.shape[0], mean.shape[0]), np.float32)
+        select[np.arange(used.shape[0]), used] = 1.0
+        self._select = tf.constant(select)
+        dropped_mean = mean.copy()
+        dropped_mean[used] = 0.0
+        self._dropped_mean = tf.constant(dropped_mean)
+        # Metadata readable after tf.saved_model.load.
+        self.dataset = tf.Variable(dataset, trainable=False, name="dataset")
+        self.horizon = tf.Variable(int(model.horizon), trainable=False, name="horizon")
+        self.frame_rate_hz = tf.Variable(FRAME_RATE_HZ, trainable=False, name="frame_rate_hz")
+        self.observed_frames = tf.Variable(self.observed_frames_value, trainable=False,
+                                           name="observed_frames")
+        self.metadata_file = tf.saved_model.Asset(metadata_path)
+
+        raw_spec = tf.TensorSpec([None, self.observed_frames_value, self.num_raw_dims],
+                                 tf.float32, name="seed")
+        norm_spec = tf.TensorSpec([None, self.observed_frames_value, self.num_used_dims],
+                                  tf.float32, name="observed")
+        self.serve = tf.function(self._serve, input_signature=[raw_spec])
+        self.predict_normalized = tf.function(self._predict_normalized,
+                                              input_signature=[norm_spec])
+
+    def _check(self, tensor, name, dims):
+        """Runtime shape check: a concrete signature does not verify shapes itself."""
+        shape = tf.shape(tensor)
+        expected = f"[batch, {self.observed_frames_value}, {dims}]"
+        checks = [
+            tf.debugging.assert_equal(tf.rank(tensor), 3, message=f"{name} must have rank 3 {expected}"),
+            tf.debugging.assert_equal(shape[1], self.observed_frames_value,
+                                      message=f"{name} must be {expected}: wrong number of frames"),
+            tf.debugging.assert_equal(shape[2], dims,
+                                      message=f"{name} must be {expected}: wrong number of dims"),
+        ]
+        with tf.control_dependencies(checks):
+            return tf.identity(tensor)
+
+    def _serve(self, seed):
+        seed = self._check(seed, "seed", self.num_raw_dims)
+        x = (tf.gather(seed, self._used, axis=-1) - self._mean_used) / self._std_used
+        y = self.model(x, training=False)
+        raw_used = y * self._std_used + self._mean_used
+        raw = tf.einsum("btu,ud->btd", raw_used, self._select) + self._dropped_mean
+        return {"prediction": raw}
+
+    def _predict_normalized(self, observed):
+        observed = self._check(observed, "observed", self.num_used_dims)
+        return {"prediction": self.model(observed, training=False)}
+
+
+def next_version(export_base):
+    """1 + the largest integer version folder in ``export_base`` (1 when none)."""
+    if not os.path.isdir(export_base):
+        return 1
+    versions = [int(n) for n in os.listdir(export_base) if n.isdigit()]
+    return max(versions, default=0) + 1
+
+
+def export_model(model, stats, dataset, export_base, version=None, extra_metadata=None):
+    """Export ``model`` to ``export_base/version``; returns the final path.
+
+    Raises:
+      FileExistsError: ``version`` already exists (nothing is overwritten).
+    """
+    os.makedirs(export_base, exist_ok=True)
+    version = next_version(export_base) if version is None else int(version)
+    if version < 1:
+        raise ValueError(f"--version must be a positive integer, got {version}")
+    final = os.path.join(export_base, str(version))
+    if os.path.exists(final):
+        raise FileExistsError(f"{final} already exists; exports are never overwritten "
+                              "(omit --version to take the next free one)")
+    tmp = tempfile.mkdtemp(prefix=f".{version}.tmp-", dir=export_base)
+    try:
+        meta = {"dataset": dataset, "horizon": int(model.horizon),
+                "observed_frames": int(model.observed_frames), "frame_rate_hz": FRAME_RATE_HZ,
+                "num_raw_dims": len(stats["mean"]), "num_used_dims": len(stats["used_dims"]),
+                "stats": stats, "model_config": model.get_config()}
+        meta.update(extra_metadata or {})
+        meta_src = os.path.join(tmp, "_metadata_src.json")
+        with open(meta_src, "w") as f:
+            json.dump(meta, f)
+        module = ServingModule(model, stats, dataset, meta_src)
+        out = os.path.join(tmp, "model")
+        tf.saved_model.save(module, out, signatures={
+            "serving_default": module.serve.get_concrete_function(),
+            "predict_normalized": module.predict_normalized.get_concrete_function()})
+        os.rename(out, final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return final
+
+
+def export_run(model_dir, export_base, version=None, checkpoint=None):
+    """Export a ``train.py`` run's checkpoint (latest by default)."""
+    from cha_tf import run_config
+    model, stats, config, path = run_config.load_run(model_dir, checkpoint)
+    return export_model(model, stats, config["flags"]["dataset"], export_base, version,
+                        {"checkpoint": path, "git_commit": config.get("git_commit")})
+
+
+def read_metadata(export_path):
+    """The export's metadata dict (without loading TensorFlow graphs)."""
+    path = os.path.join(export_path, "assets", METADATA_ASSET)
+    if not os.path.isfile(path):
+        alt = [p for p in (os.listdir(os.path.join(export_path, "assets"))
+                           if os.path.isdir(os.path.join(export_path, "assets")) else [])
+               if p.endswith(".json")]
+        if not alt:
+            raise FileNotFoundError(f"{export_path} has no assets/{METADATA_ASSET}: not a cha_tf export")
+        path = os.path.join(export_path, "assets", alt[0])
+    with open(path) as f:
+        return json.load(f)
+
+
+def main(argv):
+    from absl import app
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    if not FLAGS.model_dir or not FLAGS.export_dir:
+        raise app.UsageError("--model_dir and --export_dir are required")
+    path = export_run(FLAGS.model_dir, FLAGS.export_dir, FLAGS.version, FLAGS.checkpoint)
+    print(f"exported {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    from absl import app, flags
+    flags.DEFINE_string("model_dir", None, "A train.py run directory.")
+    flags.DEFINE_string("export_dir", None, "Export base folder (TF Serving's model base path).")
+    flags.DEFINE_integer("version", None, "Version number (default: next free integer).")
+    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
+    FLAGS = flags.FLAGS
+    app.run(main)
