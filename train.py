@@ -11,6 +11,7 @@ import time
 
 from absl import app, flags
 
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 FLAGS = flags.FLAGS
 
 _DATASET = flags.DEFINE_enum("dataset", "h36m", ["h36m", "cmu", "synthetic"], "Dataset to train on.")
@@ -26,6 +27,9 @@ _L2 = flags.DEFINE_float("l2", 1e-5, "Weight lambda of the L2 term of Eq. 10 (pa
 _DROPOUT = flags.DEFINE_float("dropout", 0.2, "Drop rate after each H level (paper keep 0.8).")
 _DISTANCE = flags.DEFINE_enum("distance", "l2", ["l2", "l1"], "D-loss frame distance.")
 _SHORT_WINDOW = flags.DEFINE_integer("short_window", 20, "Frames of the short-term encoder (C).")
+_FILTERS = flags.DEFINE_list("filters", ["64", "256", "320"], "Filters per node of H1, H2, H3.")
+_FEATURE_UNITS = flags.DEFINE_integer("feature_units", 256, "Size of each encoder's feature.")
+_DECODER_UNITS = flags.DEFINE_integer("decoder_units", 256, "Hidden size of the decoder.")
 _ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actions to train on.")
 _SEED = flags.DEFINE_integer("seed", 0, "Seed of initialisation, dropout and the window sampler.")
 _CHECKPOINT_EVERY = flags.DEFINE_integer("checkpoint_every", 100, "Steps between checkpoints.")
@@ -57,9 +61,15 @@ def _validate():
         errors.append(f"--data_dir is required for --dataset={_DATASET.value}")
     for holder, low in ((_BATCH, 1), (_ITERATIONS, 1), (_CHECKPOINT_EVERY, 0), (_EVAL_EVERY, 0),
                         (_LOG_EVERY, 1), (_NUM_CPU_DEVICES, 0), (_THREADS, 0),
-                        (_SHORT_WINDOW, 1)):
+                        (_SHORT_WINDOW, 1), (_FEATURE_UNITS, 1), (_DECODER_UNITS, 1)):
         if holder.value < low:
             errors.append(f"--{holder.name}={holder.value} must be >= {low}")
+    try:
+        filters = [int(f) for f in _FILTERS.value]
+        if len(filters) != 3 or min(filters) < 1:
+            raise ValueError
+    except ValueError:
+        errors.append(f"--filters={','.join(_FILTERS.value)} must be three positive integers")
     if not _LR.value > 0:
         errors.append(f"--lr={_LR.value} must be > 0")
     if not 0 < _ETA.value <= 1:
@@ -135,7 +145,10 @@ def main(argv):
 
     sampler = TrainWindowSampler(dataset.train_sequences, seed=_SEED.value, window=75)
     model_kwargs = dict(skeleton=_DATASET.value, used_dims=dataset.stats.used_dims.tolist(),
-                        short_window=_SHORT_WINDOW.value, dropout=_DROPOUT.value, eta=_ETA.value,
+                        short_window=_SHORT_WINDOW.value,
+                        filters=tuple(int(f) for f in _FILTERS.value),
+                        feature_units=_FEATURE_UNITS.value, decoder_units=_DECODER_UNITS.value,
+                        dropout=_DROPOUT.value, eta=_ETA.value,
                         l2=_L2.value, distance=_DISTANCE.value)
 
     def evaluate_fn(predictor):

@@ -19,7 +19,8 @@ CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
 # Flags that must match when resuming into an existing model_dir.
 RESUME_KEYS = ("dataset", "actions", "batch", "lr", "eta", "l2", "dropout", "seed",
-               "distance", "short_window", "synthetic_seed")
+               "distance", "short_window", "synthetic_seed", "filters", "feature_units",
+               "decoder_units")
 
 
 def write_json_atomic(path, obj):

@@ -24,7 +24,9 @@ __all__ = ["SYNTHETIC_ACTIONS", "SUBJECTS", "write_synthetic", "synthetic_root"]
 
 SYNTHETIC_ACTIONS = ("walking", "eating", "smoking")
 SUBJECTS = (1, 5, 6, 7, 8, 9, 11)
-_BASE_HZ = {"walking": 0.9, "eating": 0.35, "smoking": 0.5}
+# Bump when the generator changes, so cached copies are regenerated.
+VERSION = 2
+_BASE_HZ = {"walking": 0.9, "eating": 0.4, "smoking": 0.6}
 
 
 def _sequence(rng, action, num_frames, mixing, rate_hz=50.0):
@@ -32,8 +34,9 @@ def _sequence(rng, action, num_frames, mixing, rate_hz=50.0):
     tempo = rng.uniform(0.85, 1.15)
     phase = rng.uniform(0, 2 * np.pi)
     f = _BASE_HZ[action] * tempo
-    osc = [np.sin(2 * np.pi * f * k * t + k * phase) for k in (1, 2, 3)]
-    osc += [np.cos(2 * np.pi * f * k * t + k * phase) for k in (1, 2, 3)]
+    # Harmonics fade (1, 1/2, 1/4) so the motion stays smooth.
+    osc = [np.sin(2 * np.pi * f * k * t + k * phase) / 2 ** (k - 1) for k in (1, 2, 3)]
+    osc += [np.cos(2 * np.pi * f * k * t + k * phase) / 2 ** (k - 1) for k in (1, 2, 3)]
     latent = np.stack(osc, axis=1)  # [T, 6]
     drift = 0.05 * np.sin(2 * np.pi * 0.05 * t + rng.uniform(0, 2 * np.pi))[:, None]
     return latent @ mixing + drift
@@ -51,7 +54,7 @@ def write_synthetic(root, seed=0, num_frames=700):
     base = rng.uniform(-0.3, 0.3, size=h36m.NUM_DIMS)
     constant = np.setdiff1d(np.arange(h36m.NUM_DIMS), used)
     base[constant] = np.round(base[constant], 2)
-    mixing = {a: rng.normal(0, 0.25, size=(6, moving.size)) for a in SYNTHETIC_ACTIONS}
+    mixing = {a: rng.normal(0, 0.1, size=(6, moving.size)) for a in SYNTHETIC_ACTIONS}
     folder = os.path.join(root, h36m.TOP, "dataset")
     for subject in SUBJECTS:
         sub_dir = os.path.join(folder, f"S{subject}")
@@ -73,7 +76,7 @@ def write_synthetic(root, seed=0, num_frames=700):
 def synthetic_root(seed=0, cache_dir=None):
     """The cached synthetic dataset for ``seed``, generated on first use."""
     from data_utils.io import default_cache_dir
-    base = os.path.join(cache_dir or default_cache_dir(), "synthetic", f"seed{seed}")
+    base = os.path.join(cache_dir or default_cache_dir(), "synthetic", f"v{VERSION}-seed{seed}")
     marker = os.path.join(base, "COMPLETE")
     if not os.path.isfile(marker):
         write_synthetic(base, seed=seed)

@@ -1,0 +1,138 @@
+import json
+import os
+
+import numpy as np
+import pytest
+
+import data_utils
+from conftest import run_script
+from data_utils.report import load_published, published_rows
+
+
+def test_baseline_json_and_markdown_format(tmp_path):
+    j, md = str(tmp_path / "zv.json"), str(tmp_path / "zv.md")
+    out = run_script(["eval.py", "--dataset=synthetic", "--baseline=zero_velocity",
+                      f"--output_json={j}", f"--output_md={md}", "--protocol=256"]).stdout
+    assert "average" in out
+    r = json.load(open(j))
+    assert r["dataset"] == "synthetic" and r["protocol"] == "256" and r["model"] == "zero-velocity"
+    assert r["horizons_ms"] == [80, 160, 320, 400, 560, 720, 840, 1000]
+    for entry in r["actions"].values():
+        assert len(entry["mean"]) == len(entry["stderr"]) == len(entry["mpjpe_mm"]) == 8
+        assert entry["num_windows"] == 256
+    assert len(r["average"]["mean"]) == 8 and r["skipped"] == {}
+    text = open(md).read()
+    assert "## walking" in text and "±" in text and "**" in text
+
+
+def test_model_eval_reproduces_training_hook(tiny_run, tmp_path):
+    j = str(tmp_path / "m.json")
+    run_script(["eval.py", f"--model_dir={tiny_run}", f"--output_json={j}"])
+    r = json.load(open(j))
+    hook = [json.loads(l) for l in open(os.path.join(tiny_run, "eval_history.jsonl"))][-1]
+    assert hook["step"] == 12
+    for action in hook["actions"]:
+        np.testing.assert_allclose(r["actions"][action]["mean"], hook["actions"][action]["mean"],
+                                   rtol=1e-6, atol=1e-7)
+    assert "zero_velocity" in r["baselines"]
+    # An older checkpoint is selectable; a missing one is a clear error.
+    run_script(["eval.py", f"--model_dir={tiny_run}", "--checkpoint=6"])
+    proc = run_script(["eval.py", f"--model_dir={tiny_run}", "--checkpoint=7"], check=False)
+    assert proc.returncode != 0 and "available steps: [6, 12]" in proc.stderr
+
+
+def test_saved_model_eval_and_plots(tiny_run, tmp_path):
+    base = str(tmp_path / "export")
+    run_script(["-m", "cha_tf.export", f"--model_dir={tiny_run}", f"--export_dir={base}"])
+    a, b = str(tmp_path / "a.json"), str(tmp_path / "b.json")
+    plots = str(tmp_path / "plots")
+    run_script(["eval.py", f"--model_dir={tiny_run}", f"--output_json={a}"])
+    run_script(["eval.py", f"--saved_model={base}/1", f"--output_json={b}",
+                f"--plot_dir={plots}", "--plot_actions=walking", "--plot_windows=0,1"])
+    ra, rb = json.load(open(a)), json.load(open(b))
+    np.testing.assert_allclose(ra["average"]["mean"], rb["average"]["mean"], atol=1e-4)
+    names = sorted(os.listdir(plots))
+    assert "synthetic_walking_w0.png" in names and "synthetic_walking_w1.gif" in names
+    assert "synthetic_error_vs_horizon_srnn8.png" in names
+
+
+def test_wrong_dataset_for_model_is_refused(tiny_run, tmp_path):
+    proc = run_script(["eval.py", f"--model_dir={tiny_run}", "--dataset=cmu",
+                       f"--data_dir={tmp_path}"], check=False)
+    assert proc.returncode != 0 and "trained on synthetic" in proc.stderr
+
+
+def test_zero_decoder_scores_exactly_zero_velocity(synthetic_dataset):
+    from cha_tf.model import CHA
+    from cha_tf.predictors import keras_predictor
+    model = CHA(filters=(4, 8, 8), feature_units=8, decoder_units=8,
+                used_dims=synthetic_dataset.stats.used_dims.tolist())
+    model.build((None, 50, model.num_dims))
+    for w in model.decoder_output.weights:
+        w.assign(np.zeros(w.shape, "float32"))
+    a = data_utils.evaluate(keras_predictor(model), synthetic_dataset)
+    b = data_utils.evaluate(data_utils.zero_velocity_predictor, synthetic_dataset)
+    for action in b["actions"]:
+        assert a["actions"][action]["mean"] == b["actions"][action]["mean"]
+        assert a["actions"][action]["mpjpe_mm"] == b["actions"][action]["mpjpe_mm"]
+
+
+def test_euler_error_by_hand():
+    true = np.zeros((1, 2, 9))
+    pred = np.zeros((1, 2, 9))
+    true[0, :, 6] = [0.1, 0.3]  # joint 1's first expmap component varies
+    pred[0, :, 6] = [0.1, 0.1]
+    pred[0, :, 0:6] = 5.0  # global dims never count
+    err = data_utils.euler_error(pred, true)
+    # A rotation about x by a: Euler (a, 0, 0) with the metric's convention.
+    np.testing.assert_allclose(err, [[0.0, 0.2]], atol=1e-7)
+
+
+def test_published_numbers_spot_checks():
+    pub = load_published()
+
+    def cell(dataset, model, action, ms, table):
+        for row in pub["rows"]:
+            if (row["dataset"], row["model"], row["action"], row["table"]) == (dataset, model, action, table):
+                return row["values"][row["ms"].index(ms)]
+        raise KeyError((dataset, model, action, table))
+
+    assert cell("h36m", "ERD", "smoking", 320, "Table 2") == 3.73
+    assert cell("h36m", "DAELSTM", "walking", 400, "Table 2") is None
+    assert cell("h36m", "CHA", "discussion", 400, "Table 2") == 0.91
+    assert cell("h36m", "CNNHD", "posing", 160, "Table 3") == 0.60
+    assert cell("h36m", "CHA", "average", 400, "Table 3") == 1.11
+    assert cell("h36m", "RRNN", "walkingtogether", 80, "Table 3") == 0.29
+    assert cell("h36m", "CHA", "purchases", 1000, "Table 4") == 2.33
+    assert cell("h36m", "CNNHD", "waiting", 840, "Table 4") == 2.24
+    assert cell("cmu", "CHA", "jumping", 400, "Table 5") == 1.66
+    assert cell("cmu", "RRNN", "washwindow", 320, "Table 5") == 0.72
+    assert cell("cmu", "CHA", "basketball", 1000, "Table 6") == 1.54
+    assert cell("cmu", "CHA", "soccer", 560, "Table 6") is None  # garbled in the text copy
+    assert cell("cmu", "CNNHD", "walking", 720, "Table 6") == 0.65
+    assert cell("cmu", "CHA", "average", 1000, "Table 7") == 1.41
+    assert cell("cmu", "CNNHD", "average", 80, "Table 7") == 0.32
+    rows = published_rows("h36m", "walking", [80, 160, 320, 400, 560, 720, 840, 1000])
+    assert rows["CHA"][0] == [0.27, 0.45, 0.65, 0.74, 0.84, None, 0.91, 0.92]
+
+
+@pytest.mark.realdata
+def test_zero_velocity_walking_matches_martinez(h36m_zip, tmp_path):
+    j = str(tmp_path / "zv.json")
+    run_script(["eval.py", "--dataset=h36m", f"--data_dir={h36m_zip}", "--baseline=zero_velocity",
+                f"--output_json={j}"])
+    r = json.load(open(j))
+    assert [round(v, 2) for v in r["actions"]["walking"]["mean"][:4]] == [0.39, 0.68, 0.99, 1.15]
+    assert len(r["actions"]) == 11
+    assert sorted(r["skipped"]) == ["directions", "discussion", "sittingdown", "waiting"]
+
+
+@pytest.mark.realdata
+def test_zero_velocity_cmu(cmu_zip, tmp_path):
+    j = str(tmp_path / "zv.json")
+    run_script(["eval.py", "--dataset=cmu", f"--data_dir={cmu_zip}", "--baseline=zero_velocity",
+                f"--output_json={j}"])
+    r = json.load(open(j))
+    assert sorted(r["actions"]) == ["basketball", "jumping", "running", "soccer", "walking", "washwindow"]
+    assert sorted(r["skipped"]) == ["basketball_signal", "directing_traffic"]
+    assert all(0.1 < e["mean"][0] < 1.0 for e in r["actions"].values())

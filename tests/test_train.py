@@ -1,0 +1,192 @@
+"""train.py end to end on synthetic data with a small model (subprocesses)."""
+
+import glob
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_script
+
+pytestmark = pytest.mark.slow
+
+TINY = ["--dataset=synthetic", "--filters=4,8,8", "--feature_units=8", "--decoder_units=8",
+        "--batch=8", "--log_every=1", "--eval_every=0"]
+
+
+def _weights(ckpt_prefix):
+    import tensorflow as tf
+    reader = tf.train.load_checkpoint(ckpt_prefix)
+    names = sorted(n for n in reader.get_variable_to_shape_map()
+                   if n.startswith("model/") and "OPTIMIZER_SLOT" not in n)
+    return {n: reader.get_tensor(n) for n in names}
+
+
+def _latest(model_dir, sub="checkpoints"):
+    import tensorflow as tf
+    return tf.train.latest_checkpoint(os.path.join(model_dir, sub))
+
+
+def _popen(args, env=None):
+    full_env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="2", **(env or {}))
+    return subprocess.Popen([sys.executable, "train.py"] + args, cwd=ROOT, env=full_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _wait_for_step(proc, step, timeout=600):
+    t0, lines = time.time(), []
+    for line in proc.stdout:
+        lines.append(line)
+        if line.startswith("step ") and int(line.split()[1].split("/")[0]) >= step:
+            return lines
+        if time.time() - t0 > timeout:
+            break
+    raise AssertionError("never reached step %d:\n%s" % (step, "".join(lines[-30:])))
+
+
+def test_short_run_writes_checkpoint_events_and_run_record(tmp_path):
+    d = str(tmp_path / "run")
+    out = run_script(["train.py", f"--model_dir={d}", "--iterations=6", "--checkpoint_every=3",
+                      "--eval_every=6"] + TINY).stdout
+    assert "finished: complete at step 6" in out
+    assert "samples/s" in out and "ETA" in out
+    assert _latest(d).endswith("ckpt-6")
+    assert glob.glob(os.path.join(d, "logs", "events.out.tfevents.*"))
+    cfg = json.load(open(os.path.join(d, "config.json")))
+    assert cfg["flags"]["iterations"] == 6 and cfg["flags"]["dataset"] == "synthetic"
+    assert cfg["package_version"] and "git_commit" in cfg and cfg["model"]["filters"] == [4, 8, 8]
+    assert os.path.isfile(os.path.join(d, "stats.json"))
+    history = [json.loads(l) for l in open(os.path.join(d, "eval_history.jsonl"))]
+    assert history[-1]["step"] == 6 and history[-1]["protocol"] == "srnn8"
+    # TensorBoard scalars: the training loss and the eval errors at each horizon.
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    acc = EventAccumulator(os.path.join(d, "logs"))
+    acc.Reload()
+    tags = acc.Tags()["tensors"] + acc.Tags()["scalars"]
+    assert "train/d_loss" in tags and "eval_srnn8/average/1000ms" in tags
+    # Rerunning the finished command resumes and has nothing left to do.
+    again = run_script(["train.py", f"--model_dir={d}", "--iterations=6", "--checkpoint_every=3",
+                        "--eval_every=6"] + TINY).stdout
+    assert "resumed from" in again and "nothing to do" in again
+
+
+def test_sigkill_resume_loses_at_most_checkpoint_every(tmp_path):
+    d = str(tmp_path / "run")
+    args = [f"--model_dir={d}", "--iterations=40", "--checkpoint_every=5"] + TINY
+    proc = _popen(args)
+    _wait_for_step(proc, 13)
+    proc.kill()
+    proc.wait()
+    killed_at = int(_latest(d).rsplit("-", 1)[1])
+    assert killed_at >= 10
+    out = run_script(["train.py"] + args).stdout
+    assert f"resumed from" in out and f"at step {killed_at}" in out
+    assert "finished: complete at step 40" in out
+    first = [l for l in out.splitlines() if l.startswith("step ")][0]
+    assert int(first.split()[1].split("/")[0]) == killed_at + 1
+
+
+def test_sigterm_then_resume_equals_uninterrupted_run(tmp_path):
+    common = ["--iterations=16", "--checkpoint_every=100", "--deterministic", "--seed=3"] + TINY
+    full = str(tmp_path / "full")
+    run_script(["train.py", f"--model_dir={full}"] + common)
+    part = str(tmp_path / "part")
+    proc = _popen([f"--model_dir={part}"] + common)
+    _wait_for_step(proc, 6)
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.communicate(timeout=300)[0]
+    assert proc.returncode == 0, rest
+    assert "stopped by SIGTERM" in rest
+    stopped = int(_latest(part).rsplit("-", 1)[1])
+    assert 6 <= stopped < 16
+    run_script(["train.py", f"--model_dir={part}"] + common)
+    a, b = _weights(_latest(full)), _weights(_latest(part))
+    assert a.keys() == b.keys() and len(a) > 10
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_mirrored_two_cpu_devices_matches_one_device(tmp_path):
+    common = ["--iterations=5", "--checkpoint_every=100", "--dropout=0", "--seed=1",
+              "--deterministic"] + TINY
+    one, two = str(tmp_path / "one"), str(tmp_path / "two")
+    run_script(["train.py", f"--model_dir={one}"] + common)
+    out = run_script(["train.py", f"--model_dir={two}", "--strategy=mirrored",
+                      "--num_cpu_devices=2"] + common).stdout
+    assert "2 replica(s)" in out
+    a, b = _weights(_latest(one)), _weights(_latest(two))
+    for name in a:
+        np.testing.assert_allclose(a[name], b[name], atol=2e-5, rtol=1e-4, err_msg=name)
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_two_worker_multi_worker_run_ends_with_identical_weights(tmp_path):
+    d = str(tmp_path / "mw")
+    ports = [_free_port(), _free_port()]
+    cluster = {"worker": [f"localhost:{p}" for p in ports]}
+    args = [f"--model_dir={d}", "--iterations=4", "--checkpoint_every=100",
+            "--strategy=multi_worker"] + TINY
+    procs = [_popen(args, env={"TF_CONFIG": json.dumps(
+        {"cluster": cluster, "task": {"type": "worker", "index": i}})}) for i in range(2)]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    for p, o in zip(procs, outs):
+        assert p.returncode == 0, o[-3000:]
+    assert "2 replica(s)" in outs[0]
+    a = _weights(_latest(d))
+    b = _weights(_latest(d, os.path.join("worker-1", "checkpoints")))
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
+    d = str(tmp_path / "run")
+    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=20", "--checkpoint_every=1",
+                       "--lr=1e30"] + TINY, check=False)
+    assert proc.returncode == 1
+    assert "non-finite" in proc.stderr and "Last good checkpoint" in proc.stderr
+    latest = _latest(d)
+    step = int(latest.rsplit("-", 1)[1])
+    assert step < 20
+    bad_at = int(proc.stderr.split("at step ")[1].split()[0])
+    assert step == bad_at - 1
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--batch=0"], "--batch=0 must be >= 1"),
+    (["--strategy=multi_worker"], "needs TF_CONFIG"),
+    (["--no_such_flag=1"], "no_such_flag"),
+    (["--deterministic=maybe"], "deterministic"),
+    (["--num_cpu_devices=2"], "only applies to --strategy=mirrored"),
+    (["--dataset=h36m"], "--data_dir is required"),
+    (["--filters=1,2"], "three positive integers"),
+])
+def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
+    d = str(tmp_path / "run")
+    t = time.time()
+    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=3"] + TINY[:1] + flags,
+                      check=False)
+    assert proc.returncode != 0
+    assert message in proc.stderr + proc.stdout
+    assert not os.path.exists(d)
+    assert time.time() - t < 60
+
+
+def test_resume_with_different_settings_is_refused(tmp_path):
+    d = str(tmp_path / "run")
+    run_script(["train.py", f"--model_dir={d}", "--iterations=2"] + TINY)
+    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=4", "--lr=1e-3"] + TINY,
+                      check=False)
+    assert proc.returncode != 0 and "different settings" in proc.stderr
+    assert _latest(d).endswith("ckpt-2")
