@@ -30,6 +30,9 @@ _SHORT_WINDOW = flags.DEFINE_integer("short_window", 20, "Frames of the short-te
 _FILTERS = flags.DEFINE_list("filters", ["64", "256", "320"], "Filters per node of H1, H2, H3.")
 _FEATURE_UNITS = flags.DEFINE_integer("feature_units", 256, "Size of each encoder's feature.")
 _DECODER_UNITS = flags.DEFINE_integer("decoder_units", 256, "Hidden size of the decoder.")
+_ROLLOUT = flags.DEFINE_enum(
+    "rollout", "unrolled", ["unrolled", "loop"], "How the 25-step rollout is built: unrolled "
+    "(fastest steps) or a symbolic loop (starts about 3x faster; for short runs and tests).")
 _ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actions to train on.")
 _SEED = flags.DEFINE_integer("seed", 0, "Seed of initialisation, dropout and the window sampler.")
 _CHECKPOINT_EVERY = flags.DEFINE_integer("checkpoint_every", 100, "Steps between checkpoints.")
@@ -148,6 +151,7 @@ def main(argv):
                         short_window=_SHORT_WINDOW.value,
                         filters=tuple(int(f) for f in _FILTERS.value),
                         feature_units=_FEATURE_UNITS.value, decoder_units=_DECODER_UNITS.value,
+                        rollout=_ROLLOUT.value,
                         dropout=_DROPOUT.value, eta=_ETA.value,
                         l2=_L2.value, distance=_DISTANCE.value)
 

@@ -69,7 +69,7 @@ def run_script(args, timeout=600, env=None, check=True):
 def tiny_run(tmp_path_factory):
     """A small model trained for a few steps with train.py (shared by eval/export tests)."""
     d = str(tmp_path_factory.mktemp("tiny_run") / "run")
-    run_script(["train.py", "--dataset=synthetic", f"--model_dir={d}", "--iterations=12",
+    run_script(["train.py", "--dataset=synthetic", "--rollout=loop", f"--model_dir={d}", "--iterations=12",
                 "--filters=4,8,8", "--feature_units=8", "--decoder_units=8", "--batch=8",
                 "--lr=1e-3", "--eval_every=12", "--checkpoint_every=6", "--log_every=6"])
     return d

@@ -106,3 +106,27 @@ def test_bad_input_shape_is_a_clear_error():
 def test_cem_variant_builds():
     model = CHA(encoder_type="cem", feature_units=8, decoder_units=8)
     assert tuple(model(_x(54)).shape) == (2, 25, 54)
+
+
+def test_loop_and_unrolled_rollouts_are_the_same_function():
+    a = CHA(**SMALL, rollout="loop")
+    b = CHA(**SMALL, rollout="unrolled")
+    x = _x(54)
+    a(x), b(x)
+    for wa, wb in zip(a.weights, b.weights):
+        wb.assign(wa)
+    np.testing.assert_allclose(np.asarray(a(x)), np.asarray(b(x)), atol=1e-6)
+    with pytest.raises(ValueError, match="rollout"):
+        CHA(rollout="scan")
+
+
+def test_fused_and_per_node_levels_agree():
+    from cha_tf.layers import HierarchicalConv1D
+    x = np.random.RandomState(3).normal(size=(2, 20, 54)).astype("float32")
+    h = build_hierarchy(H36M)
+    a = HierarchicalConv1D(h.h1_inputs, 16, dropout=0.0)
+    b = HierarchicalConv1D(h.h1_inputs, 16, dropout=0.0, implementation="per_node")
+    a(x), b(x)
+    for wa, wb in zip(a.weights, b.weights):
+        wb.assign(wa)
+    np.testing.assert_allclose(np.asarray(a(x)), np.asarray(b(x)), atol=1e-5)

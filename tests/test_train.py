@@ -16,7 +16,7 @@ from conftest import ROOT, run_script
 
 pytestmark = pytest.mark.slow
 
-TINY = ["--dataset=synthetic", "--filters=4,8,8", "--feature_units=8", "--decoder_units=8",
+TINY = ["--dataset=synthetic", "--rollout=loop", "--filters=4,8,8", "--feature_units=8", "--decoder_units=8",
         "--batch=8", "--log_every=1", "--eval_every=0"]
 
 
