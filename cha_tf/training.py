@@ -66,16 +66,31 @@ def worker_info():
     return ttype, index, is_chief
 
 
-def restore_latest(checkpoint, manager, log=print):
+def restore_latest(checkpoint, manager, log=print, optional=("seed_states",)):
     """Restore the newest readable checkpoint; returns its path or None.
 
     A checkpoint that cannot be read (e.g. the machine died while it was being
     copied elsewhere, or a file was truncated) is reported and skipped in favour
-    of the one before it.
+    of the one before it. Children named in ``optional`` (dropout RNG states)
+    may be absent from checkpoints written by older versions.
     """
+    children = checkpoint._trackable_children()  # pylint: disable=protected-access
+    required = tf.train.Checkpoint(**{k: v for k, v in children.items()
+                                      if k not in optional and k != "save_counter"})
+    extra = {k: v for k, v in children.items() if k in optional}
     for path in reversed(manager.checkpoints):
         try:
-            checkpoint.restore(path).assert_existing_objects_matched()
+            required.restore(path).assert_existing_objects_matched()
+            if extra:
+                reader = tf.train.load_checkpoint(path)
+                graph = reader.get_tensor("_CHECKPOINTABLE_OBJECT_GRAPH")
+                present = [k for k in extra if k.encode() in graph]
+                if present:
+                    tf.train.Checkpoint(**{k: extra[k] for k in present}).restore(
+                        path).assert_existing_objects_matched()
+                missing = sorted(set(extra) - set(present))
+                if missing:
+                    log(f"note: {path} predates saving {', '.join(missing)}; continuing without")
             return path
         except (tf.errors.OpError, AssertionError, ValueError) as e:
             log(f"warning: checkpoint {path} is unreadable ({type(e).__name__}: "
@@ -130,8 +145,12 @@ class Trainer:
             self.optimizer = keras.optimizers.Adam(learning_rate=learning_rate)
             self.optimizer.build(self.model.trainable_variables)
             self.step = tf.Variable(0, dtype=tf.int64, trainable=False, name="step")
+        # Dropout's random-generator states are variables too but not weights;
+        # checkpointing them makes a resumed run draw the same masks.
+        weight_ids = {id(w) for w in self.model.weights}
+        self.seed_states = [v for v in self.model.variables if id(v) not in weight_ids]
         self.checkpoint = tf.train.Checkpoint(model=self.model, optimizer=self.optimizer,
-                                              step=self.step)
+                                              step=self.step, seed_states=self.seed_states)
         ckpt_dir = os.path.join(model_dir, "checkpoints")
         if not self.is_chief:  # other workers keep their own copy
             ckpt_dir = os.path.join(model_dir, f"worker-{self.worker_index}", "checkpoints")

@@ -21,11 +21,11 @@ TINY = ["--dataset=synthetic", "--rollout=loop", "--filters=4,8,8", "--feature_u
 
 
 def _weights(ckpt_prefix):
-    import tensorflow as tf
-    reader = tf.train.load_checkpoint(ckpt_prefix)
-    names = sorted(n for n in reader.get_variable_to_shape_map()
-                   if n.startswith("model/") and "OPTIMIZER_SLOT" not in n)
-    return {n: reader.get_tensor(n) for n in names}
+    """Every model weight of a checkpoint, restored through the object graph."""
+    from cha_tf import run_config
+    model_dir = ckpt_prefix.split(os.sep + "checkpoints")[0].split(os.sep + "worker-")[0]
+    model, _, _, _ = run_config.load_run(model_dir, ckpt_prefix)
+    return {w.path: np.asarray(w) for w in model.weights}
 
 
 def _latest(model_dir, sub="checkpoints"):
@@ -52,8 +52,8 @@ def _wait_for_step(proc, step, timeout=600):
 
 def test_short_run_writes_checkpoint_events_and_run_record(tmp_path):
     d = str(tmp_path / "run")
-    out = run_script(["train.py", f"--model_dir={d}", "--iterations=6", "--checkpoint_every=3",
-                      "--eval_every=6"] + TINY).stdout
+    out = run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=6",
+                                            "--checkpoint_every=3", "--eval_every=6"]).stdout
     assert "finished: complete at step 6" in out
     assert "samples/s" in out and "ETA" in out
     assert _latest(d).endswith("ckpt-6")
@@ -71,8 +71,8 @@ def test_short_run_writes_checkpoint_events_and_run_record(tmp_path):
     tags = acc.Tags()["tensors"] + acc.Tags()["scalars"]
     assert "train/d_loss" in tags and "eval_srnn8/average/1000ms" in tags
     # Rerunning the finished command resumes and has nothing left to do.
-    again = run_script(["train.py", f"--model_dir={d}", "--iterations=6", "--checkpoint_every=3",
-                        "--eval_every=6"] + TINY).stdout
+    again = run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=6",
+                                              "--checkpoint_every=3", "--eval_every=6"]).stdout
     assert "resumed from" in again and "nothing to do" in again
 
 
