@@ -55,7 +55,7 @@ def plot_strip(path, observed_raw, true_raw, pred_raw, skeleton, title="", every
     obs_pos = forward_kinematics(observed_raw[-4:], skeleton)
     frames = list(range(0, true_pos.shape[0], every))
     cols = len(obs_pos) + len(frames)
-    fig = plt.figure(figsize=(1.6 * cols, 4.2))
+    fig = plt.figure(figsize=(2.0 * cols, 5.6))
     center = obs_pos[-1, 0]
     for row, (label, seq, colors) in enumerate(
             [("ground truth", true_pos, ("#1f77b4", "#d62728")),
@@ -68,7 +68,7 @@ def plot_strip(path, observed_raw, true_raw, pred_raw, skeleton, title="", every
             else:
                 k = frames[c - len(obs_pos)]
                 _draw(ax, skeleton, seq[k], *colors)
-                ax.set_title(f"{label[:5]} {(k + 1) * 40} ms", fontsize=7)
+                ax.set_title(f"{'truth' if row == 0 else 'pred'} +{(k + 1) * 40} ms", fontsize=7)
             _setup(ax, center)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
@@ -119,7 +119,7 @@ def plot_error_curves(path, curves, title=""):
         pts = [(m, v) for m, v in zip(ms, values) if v is not None]
         if pts:
             ax.plot(*zip(*pts), marker="o", label=label,
-                    ls="--" if "paper" in label else "-")
+                    ls="--" if "(paper" in label else "-")
     ax.set_xlabel("prediction horizon (ms)")
     ax.set_ylabel("Euler-angle error")
     ax.set_title(title, fontsize=9)
