@@ -65,8 +65,6 @@ def cem_layers(num_dims=54, frames=50, filters=(64, 128, 256), kernel=(2, 7), un
 
 
 def _keras_params(skeleton):
-    import numpy as np
-
     from cha_tf.cem_encoder import ConvEncoder2D
     from cha_tf.encoder import HierarchicalEncoder
     sk = get_skeleton(skeleton)
@@ -76,7 +74,6 @@ def _keras_params(skeleton):
     chm.build((None, 50, d))
     cem = ConvEncoder2D()
     cem.build((None, 50, d))
-    del np
     return int(chm.count_params()), int(cem.count_params())
 
 
