@@ -86,7 +86,7 @@ def main(argv):
         model_name = "zero-velocity"
         trained_on = None
     if trained_on:
-        if dataset_name and data_utils.datasets._family(dataset_name) != data_utils.datasets._family(trained_on):
+        if dataset_name and data_utils.dataset_family(dataset_name) != data_utils.dataset_family(trained_on):
             raise app.UsageError(
                 f"the model was trained on {trained_on}; --dataset={dataset_name} does not match")
         dataset_name = dataset_name or trained_on

@@ -2,6 +2,7 @@
 
 import dataclasses
 import logging
+import os
 
 import numpy as np
 
@@ -11,7 +12,8 @@ from data_utils.io import DataError, MotionSource, read_motion
 from data_utils.normalization import NormStats, compute_stats
 from data_utils.windows import cmu_test_starts, h36m_test_starts, num_windows
 
-__all__ = ["DATASETS", "MotionDataset", "TestWindows", "load_dataset", "parse_actions"]
+__all__ = ["DATASETS", "MotionDataset", "TestWindows", "load_dataset", "parse_actions",
+           "dataset_family"]
 
 DATASETS = ("h36m", "cmu", "synthetic")
 OBSERVED = 50
@@ -143,7 +145,6 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
     if name == "synthetic":
         from data_utils.synthetic import synthetic_root, write_synthetic
         if data_dir:
-            import os
             if not os.path.isdir(os.path.join(data_dir, h36m.TOP)):
                 write_synthetic(data_dir, seed=synthetic_seed)
             root = data_dir
@@ -192,7 +193,7 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
             raise ValueError(
                 f"statistics have {stats.num_raw_dims} raw dims ({stats.dataset}); {name} "
                 f"data has {ncols}")
-        if _family(stats.dataset) != _family(name):
+        if dataset_family(stats.dataset) != dataset_family(name):
             raise ValueError(
                 f"statistics belong to {stats.dataset!r}, the data is {name!r}")
 
@@ -247,5 +248,6 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                          missing_files=missing)
 
 
-def _family(name):
+def dataset_family(name):
+    """The on-disk format a dataset name belongs to (synthetic data is H3.6M)."""
     return "h36m" if name in ("h36m", "synthetic") else name

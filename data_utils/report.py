@@ -4,6 +4,8 @@ import json
 import math
 import os
 
+from data_utils.datasets import dataset_family
+
 __all__ = ["load_published", "published_rows", "comparison_tables", "render_markdown",
            "render_terminal"]
 
@@ -19,7 +21,7 @@ def load_published():
 def published_rows(dataset, action, horizons_ms):
     """{model: ([value or None per horizon], [tables])} for one action."""
     pub = load_published()
-    family = "h36m" if dataset in ("h36m", "synthetic") else dataset
+    family = dataset_family(dataset)
     out = {}
     if dataset == "synthetic":
         return out
