@@ -49,8 +49,15 @@ _NUM_CPU_DEVICES = flags.DEFINE_integer(
 _DETERMINISTIC = flags.DEFINE_bool(
     "deterministic", False, "Deterministic ops, so an interrupted and resumed run ends with the "
     "same weights as an uninterrupted one (slower).")
+_PRECISION = flags.DEFINE_enum(
+    "precision", "float32", ["float32", "mixed_bfloat16"],
+    "float32, or mixed_bfloat16: encoders and decoder compute in bfloat16 (AMX/AVX512-BF16 "
+    "CPUs, recent GPUs), variables and the rollout's residual sums stay float32.")
 _JIT = flags.DEFINE_bool("jit_compile", False, "Compile the training step with XLA.")
 _THREADS = flags.DEFINE_integer("threads", 0, "Intra-op threads (0: TensorFlow's default).")
+_INTER_OP_THREADS = flags.DEFINE_integer(
+    "inter_op_threads", -1, "Ops run concurrently (0: TensorFlow's default; -1: 1 on machines "
+    "with at most 4 cores, TensorFlow's default otherwise).")
 _CACHE_DIR = flags.DEFINE_string("cache_dir", None, "Parse cache (default ~/.cache/cha_tf).")
 _SYNTHETIC_SEED = flags.DEFINE_integer("synthetic_seed", 0, "Seed of the synthetic dataset.")
 
@@ -63,7 +70,7 @@ def _validate():
     if _DATASET.value != "synthetic" and not _DATA_DIR.value:
         errors.append(f"--data_dir is required for --dataset={_DATASET.value}")
     for holder, low in ((_BATCH, 1), (_ITERATIONS, 1), (_CHECKPOINT_EVERY, 0), (_EVAL_EVERY, 0),
-                        (_LOG_EVERY, 1), (_NUM_CPU_DEVICES, 0), (_THREADS, 0),
+                        (_LOG_EVERY, 1), (_NUM_CPU_DEVICES, 0), (_THREADS, 0), (_INTER_OP_THREADS, -1),
                         (_SHORT_WINDOW, 1), (_FEATURE_UNITS, 1), (_DECODER_UNITS, 1)):
         if holder.value < low:
             errors.append(f"--{holder.name}={holder.value} must be >= {low}")
@@ -112,8 +119,8 @@ def main(argv):
     from data_utils.windows import TrainWindowSampler
 
     split_cpu_devices(_NUM_CPU_DEVICES.value)
-    if _THREADS.value:
-        tf.config.threading.set_intra_op_parallelism_threads(_THREADS.value)
+    from cha_tf.training import set_threads
+    set_threads(_THREADS.value, _INTER_OP_THREADS.value)
     keras.utils.set_random_seed(_SEED.value)
     if _DETERMINISTIC.value:
         tf.config.experimental.enable_op_determinism()
@@ -126,7 +133,8 @@ def main(argv):
     if os.path.isfile(config_path):
         previous = run_config.read_run_config(model_dir)
         changed = [k for k in run_config.RESUME_KEYS
-                   if previous["flags"].get(k) != flag_values.get(k)]
+                   if previous["flags"].get(k, run_config.RESUME_DEFAULTS.get(k))
+                   != flag_values.get(k)]
         if changed:
             raise app.UsageError(
                 f"{model_dir} holds a run with different settings ("
@@ -151,7 +159,7 @@ def main(argv):
                         short_window=_SHORT_WINDOW.value,
                         filters=tuple(int(f) for f in _FILTERS.value),
                         feature_units=_FEATURE_UNITS.value, decoder_units=_DECODER_UNITS.value,
-                        rollout=_ROLLOUT.value,
+                        rollout=_ROLLOUT.value, precision=_PRECISION.value,
                         dropout=_DROPOUT.value, eta=_ETA.value,
                         l2=_L2.value, distance=_DISTANCE.value)
 

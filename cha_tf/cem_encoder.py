@@ -33,10 +33,12 @@ class ConvEncoder2D(keras.layers.Layer):
         self.dropout = float(dropout)
         self.negative_slope = float(negative_slope)
         self.feature_activation = feature_activation
-        self.convs = [keras.layers.Conv2D(f, self.kernel_size, padding="same", name=f"conv{i + 1}")
+        policy = self.dtype_policy
+        self.convs = [keras.layers.Conv2D(f, self.kernel_size, padding="same", name=f"conv{i + 1}",
+                                          dtype=policy)
                       for i, f in enumerate(self.filters)]
-        self.dropouts = [keras.layers.Dropout(self.dropout) for _ in self.filters]
-        self.feature = keras.layers.Dense(self.units, name="feature")
+        self.dropouts = [keras.layers.Dropout(self.dropout, dtype=policy) for _ in self.filters]
+        self.feature = keras.layers.Dense(self.units, name="feature", dtype=policy)
 
     def build(self, input_shape):
         shape = tuple(input_shape) + (1,)

@@ -17,7 +17,7 @@ import json
 
 from cha_tf.skeleton import build_hierarchy, get_skeleton
 
-__all__ = ["chm_layers", "cem_layers", "report", "PAPER"]
+__all__ = ["chm_layers", "cem_layers", "forecast_macs", "report", "PAPER"]
 
 PAPER = {"cem_mult_adds": 1240e6, "chm_mult_adds": 302e6, "compute_ratio": 4.1,
          "cem_params": 177e6, "chm_params": 11e6, "param_ratio": 15.1}
@@ -86,6 +86,44 @@ def forecast_mult_adds(skeleton="h36m", observed=50, window=20, horizon=25):
     return long_enc + horizon * (short_enc + decoder)
 
 
+def _encoder_macs(encoder_type, skeleton, frames, positions=None):
+    """Exact multiply-adds of one encoder over ``frames`` (``positions``: per H level,
+    how many output frames are computed; all of them by default)."""
+    d = len(get_skeleton(skeleton).used_dims)
+    if encoder_type == "cem":
+        return sum(l["params"] * (frames * d if l["name"] != "FC" else 1)
+                   for l in cem_layers(d, frames))
+    layers = chm_layers(skeleton, frames=frames)
+    positions = positions or (frames,) * 3
+    return (sum(l["params"] * p for l, p in zip(layers[:3], positions)) + layers[3]["params"])
+
+
+def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, horizon=25,
+                  kernel=5, reuse_convolutions=False):
+    """Exact multiply-adds of one CHA forecast as the Keras model computes it.
+
+    Unlike the paper's Eq. 12 count (its bias and addition terms), this is the
+    multiply-adds of the convolutions, fully connected layers and decoder, the
+    basis of a FLOP/s figure (2 FLOPs each). With ``reuse_convolutions`` the
+    short encoder's steps after the first compute only the positions
+    ``HierarchicalEncoder.slide_window`` recomputes: 2 * max(a, b) per level.
+    """
+    d = len(get_skeleton(skeleton).used_dims)
+    decoder = 2 * 256 * 256 + 256 * d
+    long_enc = _encoder_macs(encoder_type, skeleton, observed)
+    short_enc = _encoder_macs(encoder_type, skeleton, window)
+    if not (reuse_convolutions and encoder_type == "chm"):
+        return long_enc + horizon * (short_enc + decoder)
+    left = (kernel - 1) // 2
+    right = kernel - 1 - left
+    a, b, positions = 0, 1, []
+    for _ in range(3):
+        a, b = a + left, b + right
+        positions.append(window if a + b >= window else 2 * max(a, b))
+    slid = _encoder_macs("chm", skeleton, window, positions)
+    return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
+
+
 def report(skeleton="h36m", with_keras=True):
     d = len(get_skeleton(skeleton).used_dims)
     chm, cem = chm_layers(skeleton), cem_layers(d)
@@ -94,7 +132,12 @@ def report(skeleton="h36m", with_keras=True):
            "cem_mult_adds": sum(l["mult_adds"] for l in cem),
            "chm_params": sum(l["params"] for l in chm),
            "cem_params": sum(l["params"] for l in cem),
-           "forecast_mult_adds": forecast_mult_adds(skeleton), "paper": PAPER}
+           "forecast_mult_adds": forecast_mult_adds(skeleton),
+           "forecast_macs": {
+               "cha": forecast_macs(skeleton),
+               "cha_reuse_convolutions": forecast_macs(skeleton, reuse_convolutions=True),
+               "cem": forecast_macs(skeleton, "cem")},
+           "paper": PAPER}
     out["compute_ratio"] = out["cem_mult_adds"] / out["chm_mult_adds"]
     out["param_ratio"] = out["cem_params"] / out["chm_params"]
     if with_keras:
@@ -123,6 +166,11 @@ def format_report(r):
         lines += [f"{'Keras CHM encoder params':<28}{r['keras_chm_params']:>14,}  (biases included)",
                   f"{'Keras CEM encoder params':<28}{r['keras_cem_params']:>14,}  (biases included)"]
     lines.append(f"{'one 25-frame CHA forecast':<28}{r['forecast_mult_adds'] / 1e6:>13.0f}M mult-adds")
+    m = r["forecast_macs"]
+    lines += ["", "Exact multiply-adds of one 25-frame forecast of the Keras models:",
+              f"  CHA {m['cha'] / 1e6:,.0f}M (inference with reused convolutions "
+              f"{m['cha_reuse_convolutions'] / 1e6:,.0f}M); CEM {m['cem'] / 1e6:,.0f}M; "
+              f"ratio {m['cem'] / m['cha']:.1f}"]
     return "\n".join(lines)
 
 

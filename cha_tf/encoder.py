@@ -30,6 +30,8 @@ class HierarchicalEncoder(keras.layers.Layer):
       units: size of the output feature (256).
       kernel_size, dropout, negative_slope: as in ``HierarchicalConv1D``.
       feature_activation: activation of the output FC ("leaky_relu" or None).
+      implementations: per level, ``HierarchicalConv1D``'s implementation; the
+        default is the fastest measured on CPU (``benchmarks/layers.py``).
 
     Example:
       >>> from cha_tf.skeleton import H36M, build_hierarchy
@@ -41,7 +43,8 @@ class HierarchicalEncoder(keras.layers.Layer):
 
     def __init__(self, h1_inputs, h2_inputs, h3_inputs, filters=(64, 256, 320), units=256,
                  kernel_size=5, dropout=0.2, negative_slope=0.2,
-                 feature_activation="leaky_relu", **kwargs):
+                 feature_activation="leaky_relu",
+                 implementations=("fused", "per_node", "per_node"), **kwargs):
         super().__init__(**kwargs)
         self.h1_inputs = [list(map(int, g)) for g in h1_inputs]
         self.h2_inputs = [list(map(int, g)) for g in h2_inputs]
@@ -54,14 +57,19 @@ class HierarchicalEncoder(keras.layers.Layer):
         self.dropout = float(dropout)
         self.negative_slope = float(negative_slope)
         self.feature_activation = feature_activation
+        self.implementations = tuple(implementations)
+        if len(self.implementations) != 3:
+            raise ValueError(f"implementations must hold 3 values (H1, H2, H3), got {implementations}")
         common = dict(kernel_size=self.kernel_size, dropout=self.dropout,
-                      negative_slope=self.negative_slope)
-        self.h1 = HierarchicalConv1D(self.h1_inputs, self.filters[0], name="h1", **common)
+                      negative_slope=self.negative_slope, dtype=self.dtype_policy)
+        impl = self.implementations
+        self.h1 = HierarchicalConv1D(self.h1_inputs, self.filters[0], name="h1",
+                                     implementation=impl[0], **common)
         self.h2 = HierarchicalConv1D(channel_groups(self.h2_inputs, self.filters[0]),
-                                     self.filters[1], name="h2", **common)
+                                     self.filters[1], name="h2", implementation=impl[1], **common)
         self.h3 = HierarchicalConv1D(channel_groups(self.h3_inputs, self.filters[1]),
-                                     self.filters[2], name="h3", **common)
-        self.feature = keras.layers.Dense(self.units, name="feature")
+                                     self.filters[2], name="h3", implementation=impl[2], **common)
+        self.feature = keras.layers.Dense(self.units, name="feature", dtype=self.dtype_policy)
 
     def build(self, input_shape):
         frames = input_shape[1]
@@ -75,15 +83,57 @@ class HierarchicalEncoder(keras.layers.Layer):
         s3 = self.h3.compute_output_shape(s2)
         self.feature.build((input_shape[0], frames * s3[-1]))
 
-    def call(self, inputs, training=None):
-        x = self.h1(inputs, training=training)
-        x = self.h2(x, training=training)
-        x = self.h3(x, training=training)
+    @property
+    def levels(self):
+        return (self.h1, self.h2, self.h3)
+
+    def prepare_weights(self):
+        """Per level, ``HierarchicalConv1D.prepare_weights()``."""
+        return tuple(level.prepare_weights() for level in self.levels)
+
+    def call(self, inputs, training=None, prepared=None):
+        prepared = prepared or (None,) * 3
+        x = inputs
+        for level, weights in zip(self.levels, prepared):
+            x = level(x, training=training, prepared=weights)
+        return self._feature(x)
+
+    def _feature(self, x):
         x = ops.reshape(x, (ops.shape(x)[0], -1))
         x = self.feature(x)
         if self.feature_activation == "leaky_relu":
             x = ops.leaky_relu(x, negative_slope=self.negative_slope)
         return x
+
+    def encode_window(self, window, prepared=None):
+        """Inference: ``(feature, level_outputs)`` for a window, to slide from."""
+        prepared = prepared or (None,) * 3
+        outputs, x = [], window
+        for level, weights in zip(self.levels, prepared):
+            x = level(x, training=False, prepared=weights)
+            outputs.append(x)
+        return self._feature(x), tuple(outputs)
+
+    def slide_window(self, level_outputs, window, prepared=None):
+        """Inference: ``encode_window`` of a window one frame after the last one.
+
+        The new window drops the previous window's first frame and appends one
+        frame. Each level then only recomputes the outputs near the ends whose
+        receptive field changed (the zero padding of the first frames, the new
+        last frame): with kernel 5 and a 20-frame window, 5, 9 and 13 of the
+        20 positions of H1, H2, H3. The result equals ``encode_window(window)``
+        up to float rounding.
+        """
+        prepared = prepared or (None,) * 3
+        left = (self.kernel_size - 1) // 2
+        right = self.kernel_size - 1 - left
+        changed_left, changed_right = 0, 1  # input frames that differ from a shift
+        outputs, x = [], window
+        for level, previous, weights in zip(self.levels, level_outputs, prepared):
+            changed_left, changed_right = changed_left + left, changed_right + right
+            x = level.slide(previous, x, changed_left, changed_right, weights)
+            outputs.append(x)
+        return self._feature(x), tuple(outputs)
 
     def compute_output_shape(self, input_shape):
         return (input_shape[0], self.units)
@@ -96,5 +146,6 @@ class HierarchicalEncoder(keras.layers.Layer):
             "kernel_size": self.kernel_size, "dropout": self.dropout,
             "negative_slope": self.negative_slope,
             "feature_activation": self.feature_activation,
+            "implementations": list(self.implementations),
         })
         return config

@@ -139,10 +139,15 @@ def export_model(model, stats, dataset, export_base, version=None, extra_metadat
     return final
 
 
-def export_run(model_dir, export_base, version=None, checkpoint=None):
-    """Export a ``train.py`` run's checkpoint (latest by default)."""
+def export_run(model_dir, export_base, version=None, checkpoint=None, precision=None):
+    """Export a ``train.py`` run's checkpoint (latest by default).
+
+    ``precision`` (``"float32"`` / ``"mixed_bfloat16"``) overrides the run's
+    compute precision in the served graph; the weights are the same.
+    """
     from cha_tf import run_config
-    model, stats, config, path = run_config.load_run(model_dir, checkpoint)
+    overrides = {"precision": precision} if precision else None
+    model, stats, config, path = run_config.load_run(model_dir, checkpoint, overrides)
     return export_model(model, stats, config["flags"]["dataset"], export_base, version,
                         {"checkpoint": path, "git_commit": config.get("git_commit")})
 
@@ -167,7 +172,8 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     if not FLAGS.model_dir or not FLAGS.export_dir:
         raise app.UsageError("--model_dir and --export_dir are required")
-    path = export_run(FLAGS.model_dir, FLAGS.export_dir, FLAGS.version, FLAGS.checkpoint)
+    path = export_run(FLAGS.model_dir, FLAGS.export_dir, FLAGS.version, FLAGS.checkpoint,
+                      FLAGS.precision)
     print(f"exported {path}")
     return 0
 
@@ -178,5 +184,7 @@ if __name__ == "__main__":
     flags.DEFINE_string("export_dir", None, "Export base folder (TF Serving's model base path).")
     flags.DEFINE_integer("version", None, "Version number (default: next free integer).")
     flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
+    flags.DEFINE_enum("precision", None, ["float32", "mixed_bfloat16"],
+                      "Compute precision of the served graph (default: the run's).")
     FLAGS = flags.FLAGS
     app.run(main)

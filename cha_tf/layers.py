@@ -3,7 +3,9 @@
 import keras
 from keras import ops
 
-__all__ = ["HierarchicalConv1D"]
+__all__ = ["HierarchicalConv1D", "IMPLEMENTATIONS"]
+
+IMPLEMENTATIONS = ("per_node", "fused")
 
 
 @keras.saving.register_keras_serializable(package="cha_tf")
@@ -23,10 +25,13 @@ class HierarchicalConv1D(keras.layers.Layer):
         TensorFlow 1 keep probability, i.e. rate 0.2).
       negative_slope: LeakyReLU slope.
       kernel_initializer, bias_initializer: per-node weight initialisers.
-      implementation: ``"fused"`` (default) computes all nodes with one gather
-        and one batched matrix product over zero-padded node inputs;
-        ``"per_node"`` runs one convolution per node (the reference). Both
-        hold the same per-node weights and compute the same function.
+      implementation: ``"per_node"`` (default) runs one convolution per node
+        over its channels (a slice where they are consecutive, as in H2/H3);
+        ``"fused"`` computes all nodes with one batched matrix product over
+        zero-padded node inputs (im2col): fewer kernels, the faster for H1's 20
+        tiny nodes, slower backward for H2/H3's large ones. Both hold the same
+        per-node weights and compute the same function; see
+        ``benchmarks/layers.py`` for which is faster where.
 
     Example:
       >>> layer = HierarchicalConv1D(groups=[[0, 1], [1, 2, 3]], filters=8)
@@ -40,7 +45,7 @@ class HierarchicalConv1D(keras.layers.Layer):
 
     def __init__(self, groups, filters, kernel_size=5, dropout=0.2, negative_slope=0.2,
                  kernel_initializer="glorot_uniform", bias_initializer="zeros",
-                 implementation="fused", **kwargs):
+                 implementation="per_node", **kwargs):
         super().__init__(**kwargs)
         self.groups = [[int(i) for i in g] for g in groups]
         if not self.groups or any(not g for g in self.groups):
@@ -51,10 +56,12 @@ class HierarchicalConv1D(keras.layers.Layer):
         self.negative_slope = float(negative_slope)
         self.kernel_initializer = keras.initializers.get(kernel_initializer)
         self.bias_initializer = keras.initializers.get(bias_initializer)
-        if implementation not in ("fused", "per_node"):
-            raise ValueError(f"implementation must be 'fused' or 'per_node', got {implementation!r}")
+        if implementation not in IMPLEMENTATIONS:
+            raise ValueError(
+                f"implementation must be one of {IMPLEMENTATIONS}, got {implementation!r}")
         self.implementation = implementation
-        self.dropout_layer = keras.layers.Dropout(self.dropout, name="dropout")
+        self.dropout_layer = keras.layers.Dropout(self.dropout, name="dropout",
+                                                  dtype=self.dtype_policy)
         # Fused layout: node inputs padded to the widest node with a zero channel.
         self.max_inputs = max(len(g) for g in self.groups)
 
@@ -77,6 +84,18 @@ class HierarchicalConv1D(keras.layers.Layer):
             raise ValueError(
                 f"{self.name}: a node reads channel {top} but the input has {channels} "
                 f"channels (input shape {tuple(input_shape)})")
+        # Contiguous nodes (H2, H3) read their channels through one split of
+        # the input at every node boundary: its gradient is one concatenation,
+        # where per-node slices would each scatter into a full-size zero tensor.
+        self._split_cuts, self._node_segments = None, None
+        if channels is not None and all(
+                g == list(range(g[0], g[0] + len(g))) for g in self.groups):
+            cuts = sorted({0, channels} | {g[0] for g in self.groups}
+                          | {g[-1] + 1 for g in self.groups})
+            self._split_cuts = cuts[1:-1]
+            self._node_segments = [
+                [j for j in range(len(cuts) - 1) if g[0] <= cuts[j] and cuts[j + 1] <= g[-1] + 1]
+                for g in self.groups]
         # One attribute per weight, so that tf.train.Checkpoint tracks each of
         # them (weights held only in a Python list are invisible to it).
         for n, g in enumerate(self.groups):
@@ -87,40 +106,114 @@ class HierarchicalConv1D(keras.layers.Layer):
                 name=f"node{n}_bias", shape=(self.filters,), initializer=self.bias_initializer))
         self.dropout_layer.build(tuple(input_shape[:-1]) + (self.filters * self.num_nodes,))
 
-    def call(self, inputs, training=None):
-        if self.implementation == "fused":
-            y = self._fused(inputs)
-        else:
-            y = self._per_node(inputs)
-        y = ops.leaky_relu(y, negative_slope=self.negative_slope)
-        return self.dropout_layer(y, training=training)
+    def call(self, inputs, training=None, prepared=None):
+        left = (self.kernel_size - 1) // 2
+        y = self._convolve(inputs, left, self.kernel_size - 1 - left, prepared)
+        return self.dropout_layer(self._activation(y), training=training)
 
-    def _fused(self, inputs):
-        channels = inputs.shape[-1]
-        k, c, n, f = self.kernel_size, self.max_inputs, self.num_nodes, self.filters
-        # Gather every node's channels at once; index `channels` is a zero column.
-        index = [g + [channels] * (c - len(g)) for g in self.groups]
-        padded = ops.pad(inputs, [[0, 0], [0, 0], [0, 1]])
-        x = ops.take(padded, ops.convert_to_tensor(sum(index, [])), axis=-1)
-        steps = ops.shape(x)[1]
-        # 'same' padding in time, then the kernel's taps side by side.
-        left = (k - 1) // 2
-        x = ops.pad(x, [[0, 0], [left, k - 1 - left], [0, 0]])
-        taps = ops.stack([x[:, i:i + steps, :] for i in range(k)], axis=2)  # [B, T, K, N*C]
-        taps = ops.reshape(taps, (ops.shape(taps)[0], steps, k, n, c))
+    def _activation(self, y):
+        return ops.leaky_relu(y, negative_slope=self.negative_slope)
+
+    def prepare_weights(self):
+        """The weights in the form the implementation computes with, in the compute dtype.
+
+        ``per_node``: the nodes' kernels and biases; ``fused``: one ``[N, K*C, F]``
+        kernel (zero rows where a node reads fewer than C channels) and ``[N, F]``
+        biases. Preparing them costs a cast or a copy of every kernel, so a caller
+        that applies the level many times (the 25 rollout steps) prepares them
+        once and passes them as ``prepared``.
+        """
+        dtype = self.compute_dtype
+        if self.implementation == "per_node":
+            return (tuple(ops.cast(w, dtype) for w in self.kernels),
+                    tuple(ops.cast(b, dtype) for b in self.biases))
+        k, c, f = self.kernel_size, self.max_inputs, self.filters
         kernel = ops.stack([ops.pad(w, [[0, 0], [0, c - len(g)], [0, 0]])
                             for g, w in zip(self.groups, self.kernels)], axis=0)  # [N, K, C, F]
-        bias = ops.concatenate([ops.expand_dims(b, 0) for b in self.biases], axis=0)  # [N, F]
-        y = ops.einsum("btknc,nkcf->btnf", taps, kernel) + bias
-        return ops.reshape(y, (ops.shape(y)[0], steps, n * f))
+        kernel = ops.reshape(kernel, (self.num_nodes, k * c, f))
+        bias = ops.concatenate([ops.expand_dims(b, 0) for b in self.biases], axis=0)
+        return ops.cast(kernel, dtype), ops.cast(bias, dtype)
 
-    def _per_node(self, inputs):
-        outputs = []
-        for g, kernel, bias in zip(self.groups, self.kernels, self.biases):
-            x = ops.take(inputs, g, axis=-1)
-            y = ops.conv(x, kernel, strides=1, padding="same") + bias
-            outputs.append(y)
+    def _node_input(self, inputs, n):
+        """Node ``n``'s channels: a slice where they are consecutive (H2, H3), else a gather."""
+        g = self.groups[n]
+        if g == list(range(g[0], g[0] + len(g))):
+            return inputs[..., g[0]:g[0] + len(g)]
+        return ops.take(inputs, g, axis=-1)
+
+    def _convolve(self, inputs, pad_left, pad_right, prepared=None):
+        """Pre-activation outputs ``[B, T', N*F]`` of the 'valid' positions of
+        ``inputs`` ``[B, T, Cin]`` padded with ``pad_left`` / ``pad_right`` zero frames."""
+        prepared = self.prepare_weights() if prepared is None else prepared
+        inputs = ops.cast(inputs, self.compute_dtype)
+        if pad_left or pad_right:
+            inputs = ops.pad(inputs, [[0, 0], [pad_left, pad_right], [0, 0]])
+        if self.implementation == "fused":
+            return self._fused(inputs, *prepared)
+        kernels, biases = prepared
+        if self._split_cuts is not None:
+            parts = ops.split(inputs, self._split_cuts, axis=-1) if self._split_cuts else [inputs]
+            node_inputs = [parts[seg[0]] if len(seg) == 1 else
+                           ops.concatenate([parts[j] for j in seg], axis=-1)
+                           for seg in self._node_segments]
+        else:
+            node_inputs = [self._node_input(inputs, n) for n in range(self.num_nodes)]
+        outputs = [ops.conv(x, kernel, strides=1, padding="valid") + bias
+                   for x, kernel, bias in zip(node_inputs, kernels, biases)]
         return ops.concatenate(outputs, axis=-1) if len(outputs) > 1 else outputs[0]
+
+    def _fused(self, inputs, kernel, bias):
+        k, c, n, f = self.kernel_size, self.max_inputs, self.num_nodes, self.filters
+        channels = inputs.shape[-1]
+        batch, steps = ops.shape(inputs)[0], ops.shape(inputs)[1] - (k - 1)
+        if all(g == list(range(g[0], g[0] + len(g))) for g in self.groups):
+            # Node-major [N, B, T, C] from slices (cheap gradients).
+            x = ops.stack([ops.pad(self._node_input(inputs, i), [[0, 0], [0, 0], [0, c - len(g)]])
+                           for i, g in enumerate(self.groups)], axis=0)
+        else:
+            index = [g + [channels] * (c - len(g)) for g in self.groups]  # `channels`: a zero
+            padded = ops.pad(inputs, [[0, 0], [0, 0], [0, 1]])
+            x = ops.take(padded, ops.convert_to_tensor(sum(index, [])), axis=-1)
+            x = ops.transpose(ops.reshape(x, (batch, steps + k - 1, n, c)), (2, 0, 1, 3))
+        # im2col: the kernel's taps side by side, one batched product per level.
+        taps = ops.stack([x[:, :, i:i + steps, :] for i in range(k)], axis=3)  # [N,B,T',K,C]
+        taps = ops.reshape(taps, (n, batch * steps, k * c))
+        y = ops.matmul(taps, kernel) + bias[:, None, :]  # [N, B*T', F]
+        y = ops.transpose(ops.reshape(y, (n, batch, steps, f)), (1, 2, 0, 3))
+        return ops.reshape(y, (batch, steps, n * f))
+
+    def slide(self, previous, inputs, recompute_left, recompute_right, prepared=None):
+        """Inference output for a window slid one frame on, reusing ``previous``.
+
+        ``previous`` is this level's output for the previous window, ``inputs``
+        the level's input for the new one, which agrees with the previous input
+        shifted by one frame except near its ends. Outputs whose receptive field
+        lies in the agreeing part are the previous outputs shifted by one; only
+        the first ``recompute_left`` and last ``recompute_right`` positions are
+        computed. Same function as ``call`` with ``training=False``.
+        """
+        k = self.kernel_size
+        left, right = (k - 1) // 2, k - 1 - (k - 1) // 2
+        steps = inputs.shape[1]
+        if recompute_left + recompute_right >= steps:
+            return self._activation(self._convolve(inputs, left, right, prepared))
+        a, b = recompute_left, recompute_right
+        # Positions [0, a) read input frames [-left, a + right), positions
+        # [T - b, T) frames [T - b - left, T + right). Both spans are brought to
+        # one length with extra zero frames on their far side and stacked along
+        # the batch, so one pass computes max(a, b) outputs for each.
+        span = max(a, b) + k - 1
+        head = ops.pad(inputs[:, :a + right], [[0, 0], [left, span - (a + right + left)], [0, 0]])
+        tail = ops.pad(inputs[:, steps - b - left:],
+                       [[0, 0], [span - (b + left + right), right], [0, 0]])
+        both = self._activation(
+            self._convolve(ops.concatenate([head, tail], axis=0), 0, 0, prepared))
+        batch = ops.shape(inputs)[0]
+        previous = ops.cast(previous, both.dtype)
+        return ops.concatenate([
+            both[:batch, :a],
+            previous[:, a + 1:steps - b + 1],
+            both[batch:, max(a, b) - b:]], axis=1)
 
     def compute_output_shape(self, input_shape):
         return tuple(input_shape[:-1]) + (self.filters * self.num_nodes,)

@@ -46,6 +46,13 @@ class CHA(keras.Model):
       rollout: ``"unrolled"`` (25 copies of the step in the graph: fastest
         steps) or ``"loop"`` (a symbolic loop: a small graph that traces about
         3x faster, steps about 30% slower on small models); same function.
+      reuse_convolutions: at inference (and in training without dropout),
+        step k + 1 of the rollout recomputes only the short encoder's outputs
+        whose receptive field changed when the window slid one frame
+        (``HierarchicalEncoder.slide_window``); same function up to rounding.
+      precision: ``"float32"`` or ``"mixed_bfloat16"`` (encoders and decoder
+        compute in bfloat16 with float32 variables; the seed, the rollout
+        buffer and the residual sums of Eq. 5 stay float32).
 
     Example:
       >>> model = CHA(skeleton="h36m")
@@ -56,8 +63,17 @@ class CHA(keras.Model):
     def __init__(self, skeleton="h36m", used_dims=None, observed_frames=50, short_window=20,
                  horizon=25, filters=(64, 256, 320), feature_units=256, decoder_units=256,
                  kernel_size=5, dropout=0.2, negative_slope=0.2, eta=0.9, l2=1e-5,
-                 distance="l2", encoder_type="chm", rollout="unrolled", **kwargs):
-        super().__init__(**kwargs)
+                 distance="l2", encoder_type="chm", rollout="unrolled", reuse_convolutions=True,
+                 precision="float32", **kwargs):
+        # The model's own computations (buffer, residual sums) are float32 even
+        # under a global mixed policy; `precision` sets its sub-layers' policy.
+        kwargs.pop("dtype", None)
+        super().__init__(dtype="float32", **kwargs)
+        if precision not in ("float32", "mixed_bfloat16"):
+            raise ValueError(
+                f"precision must be 'float32' or 'mixed_bfloat16', got {precision!r}")
+        self.precision = precision
+        self.reuse_convolutions = bool(reuse_convolutions)
         sk = get_skeleton(skeleton)
         self.skeleton = skeleton
         self.used_dims = [int(d) for d in (sk.used_dims if used_dims is None else used_dims)]
@@ -93,17 +109,21 @@ class CHA(keras.Model):
                 return HierarchicalEncoder(
                     h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=self.filters,
                     units=self.feature_units, kernel_size=self.kernel_size,
-                    dropout=self.dropout, negative_slope=self.negative_slope, name=name)
+                    dropout=self.dropout, negative_slope=self.negative_slope, name=name,
+                    dtype=precision)
         elif encoder_type == "cem":
             def make(name):
                 return ConvEncoder2D(units=self.feature_units, dropout=self.dropout,
-                                     negative_slope=self.negative_slope, name=name)
+                                     negative_slope=self.negative_slope, name=name,
+                                     dtype=precision)
         else:
             raise ValueError(f"encoder_type must be 'chm' or 'cem', got {encoder_type!r}")
         self.long_encoder = make("long_encoder")
         self.short_encoder = make("short_encoder")
-        self.decoder_hidden = keras.layers.Dense(self.decoder_units, name="decoder_hidden")
-        self.decoder_output = keras.layers.Dense(self.num_dims, name="decoder_output")
+        self.decoder_hidden = keras.layers.Dense(self.decoder_units, name="decoder_hidden",
+                                                 dtype=precision)
+        self.decoder_output = keras.layers.Dense(self.num_dims, name="decoder_output",
+                                                 dtype=precision)
 
     def build(self, input_shape):
         self._check_shape(input_shape)
@@ -121,12 +141,16 @@ class CHA(keras.Model):
                 f"CHA expects normalised frames [batch, {self.observed_frames}, "
                 f"{self.num_dims}], got shape {shape}")
 
-    def decode_step(self, long_feature, window, training=None):
+    def decode_step(self, long_feature, window, training=None, prepared=None):
         """One step of Eq. 4/5: the frame after ``window``'s last frame."""
-        short_feature = self.short_encoder(window, training=training)
+        kwargs = {} if prepared is None else {"prepared": prepared}
+        short_feature = self.short_encoder(window, training=training, **kwargs)
+        return self._decode(long_feature, short_feature, window)
+
+    def _decode(self, long_feature, short_feature, window):
         h = self.decoder_hidden(ops.concatenate([long_feature, short_feature], axis=-1))
         h = ops.leaky_relu(h, negative_slope=self.negative_slope)
-        return window[:, -1, :] + self.decoder_output(h)
+        return window[:, -1, :] + ops.cast(self.decoder_output(h), window.dtype)
 
     def call(self, inputs, training=None):
         self._check_shape(inputs.shape)
@@ -136,22 +160,53 @@ class CHA(keras.Model):
         # the model's own outputs without being rebuilt (Eq. 1 to 5).
         c = self.short_window
         buffer = ops.pad(inputs[:, -c:, :], [[0, 0], [0, self.horizon], [0, 0]])
+        chm = self.encoder_type == "chm"
+        # The H levels' weights are prepared (cast / fused) once for all 25 steps.
+        weights = self.short_encoder.prepare_weights() if chm else None
+        if chm and self.reuse_convolutions and not (training and self.dropout > 0):
+            return self._rollout_sliding(buffer, long_feature, weights)[:, c:, :]
+
+        def step(k, buf):
+            window = self._window(buf, k)
+            return self._write(buf, k, self.decode_step(long_feature, window, training, weights))
+
         if self.rollout == "unrolled":
             for k in range(self.horizon):
-                buffer = self._rollout_step(k, buffer, long_feature, training)
+                buffer = step(k, buffer)
         else:
-            buffer = ops.fori_loop(
-                0, self.horizon,
-                lambda k, buf: self._rollout_step(k, buf, long_feature, training), buffer)
+            buffer = ops.fori_loop(0, self.horizon, step, buffer)
         return buffer[:, c:, :]
 
-    def _rollout_step(self, k, buffer, long_feature, training):
-        c = self.short_window
-        window = ops.slice(buffer, (0, k, 0), (ops.shape(buffer)[0], c, self.num_dims))
-        frame = self.decode_step(long_feature, window, training=training)
+    def _rollout_sliding(self, buffer, long_feature, weights):
+        """Inference rollout whose short encoder reuses the previous step's outputs."""
+        encoder = self.short_encoder
+        window = self._window(buffer, 0)
+        feature, levels = encoder.encode_window(window, weights)
+        buffer = self._write(buffer, 0, self._decode(long_feature, feature, window))
+
+        def step(k, state):
+            buf, levels = state
+            window = self._window(buf, k)
+            feature, levels = encoder.slide_window(levels, window, weights)
+            return self._write(buf, k, self._decode(long_feature, feature, window)), levels
+
+        state = (buffer, levels)
+        if self.rollout == "unrolled":
+            for k in range(1, self.horizon):
+                state = step(k, state)
+        else:
+            state = ops.fori_loop(1, self.horizon, step, state)
+        return state[0]
+
+    def _window(self, buffer, k):
+        return ops.slice(buffer, (0, k, 0), (ops.shape(buffer)[0], self.short_window,
+                                             self.num_dims))
+
+    def _write(self, buffer, k, frame):
         # Write frame k + C; the slot still holds zeros, so adding it through a
         # one-hot mask is exact and differentiable.
-        slot = ops.one_hot(k + c, c + self.horizon, dtype=frame.dtype)
+        slot = ops.one_hot(k + self.short_window, self.short_window + self.horizon,
+                           dtype=frame.dtype)
         return buffer + slot[None, :, None] * frame[:, None, :]
 
     def compute_output_shape(self, input_shape):
@@ -176,7 +231,8 @@ class CHA(keras.Model):
             "kernel_size": self.kernel_size, "dropout": self.dropout,
             "negative_slope": self.negative_slope, "eta": self.eta, "l2": self.l2,
             "distance": self.distance, "encoder_type": self.encoder_type,
-            "rollout": self.rollout,
+            "rollout": self.rollout, "reuse_convolutions": self.reuse_convolutions,
+            "precision": self.precision,
         }
 
     @classmethod

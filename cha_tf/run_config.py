@@ -13,14 +13,16 @@ import subprocess
 import tempfile
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
-           "RESUME_KEYS"]
+           "RESUME_KEYS", "RESUME_DEFAULTS", "load_run"]
 
 CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
 # Flags that must match when resuming into an existing model_dir.
 RESUME_KEYS = ("dataset", "actions", "batch", "lr", "eta", "l2", "dropout", "seed",
                "distance", "short_window", "synthetic_seed", "filters", "feature_units",
-               "decoder_units")
+               "decoder_units", "precision")
+# Their values in runs recorded before the flag existed.
+RESUME_DEFAULTS = {"precision": "float32"}
 
 
 def write_json_atomic(path, obj):
@@ -67,13 +69,15 @@ def read_stats(model_dir):
         return json.load(f)
 
 
-def load_run(model_dir, checkpoint=None):
+def load_run(model_dir, checkpoint=None, model_overrides=None):
     """Rebuild a trained CHA from its run directory.
 
     Args:
       model_dir: the ``--model_dir`` of ``train.py``.
       checkpoint: a step number (``ckpt-N``), a checkpoint path, or None for
         the latest.
+      model_overrides: CHA arguments that change how, not what, it computes
+        (``precision``, ``reuse_convolutions``, ``rollout``).
 
     Returns:
       ``(model, stats_dict, config, checkpoint_path)``.
@@ -84,7 +88,11 @@ def load_run(model_dir, checkpoint=None):
 
     config = read_run_config(model_dir)
     stats = read_stats(model_dir)
-    model = CHA.from_config(config["model"])
+    overrides = dict(model_overrides or {})
+    allowed = {"precision", "reuse_convolutions", "rollout"}
+    if set(overrides) - allowed:
+        raise ValueError(f"model_overrides may only set {sorted(allowed)}, got {sorted(overrides)}")
+    model = CHA.from_config({**config["model"], **overrides})
     model.build((None, model.observed_frames, model.num_dims))
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     if checkpoint is None:

@@ -26,7 +26,26 @@ import tensorflow as tf
 from cha_tf.predictors import keras_predictor
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest",
-           "split_cpu_devices"]
+           "split_cpu_devices", "set_threads"]
+
+
+def set_threads(intra_op=0, inter_op=-1):
+    """TensorFlow's thread pools; call before any TensorFlow work.
+
+    ``intra_op``: threads inside one op (0: TensorFlow's default, all cores).
+    ``inter_op``: ops run at once (0: TensorFlow's default; -1: 1 on machines
+    with at most 4 cores, where concurrent ops each wanting every core
+    oversubscribe them: 29% more training throughput measured on 2 cores,
+    ``benchmarks/speed.py --inter_op_threads``; TensorFlow's default otherwise).
+    Returns the ``(intra_op, inter_op)`` set, 0 meaning TensorFlow's default.
+    """
+    if inter_op == -1:
+        inter_op = 1 if (os.cpu_count() or 1) <= 4 else 0
+    if intra_op:
+        tf.config.threading.set_intra_op_parallelism_threads(intra_op)
+    if inter_op:
+        tf.config.threading.set_inter_op_parallelism_threads(inter_op)
+    return intra_op, inter_op
 
 
 class TrainingDiverged(RuntimeError):

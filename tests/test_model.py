@@ -120,13 +120,117 @@ def test_loop_and_unrolled_rollouts_are_the_same_function():
         CHA(rollout="scan")
 
 
-def test_fused_and_per_node_levels_agree():
+def _numpy_level(x, groups, kernels, biases, slope=0.2):
+    """Reference H level: per node a 'same' convolution of its channels, LeakyReLU."""
+    k = kernels[0].shape[0]
+    left = (k - 1) // 2
+    xp = np.pad(x, [(0, 0), (left, k - 1 - left), (0, 0)])
+    outs = []
+    for g, w, b in zip(groups, kernels, biases):
+        xg = xp[..., g]
+        y = sum(np.einsum("btc,cf->btf", xg[:, i:i + x.shape[1]], w[i]) for i in range(k)) + b
+        outs.append(y)
+    y = np.concatenate(outs, -1)
+    return np.where(y > 0, y, slope * y)
+
+
+@pytest.mark.parametrize("implementation", ["per_node", "fused"])
+@pytest.mark.parametrize("grouping", ["h1", "overlapping_ranges"])
+def test_level_implementations_compute_the_reference(implementation, grouping):
     from cha_tf.layers import HierarchicalConv1D
-    x = np.random.RandomState(3).normal(size=(2, 20, 54)).astype("float32")
+    rng = np.random.RandomState(3)
+    if grouping == "h1":
+        groups, channels = build_hierarchy(H36M).h1_inputs, 54
+    else:  # like H3: consecutive channel ranges that share a block
+        groups, channels = [list(range(0, 12)), list(range(8, 20))], 20
+    x = rng.normal(size=(2, 21, channels)).astype("float32")
+    layer = HierarchicalConv1D(groups, 6, dropout=0.0, implementation=implementation)
+    layer(x[:, :20])
+    for w in layer.weights:
+        w.assign(rng.normal(size=w.shape).astype("float32"))
+    kernels = [np.asarray(w) for w in layer.kernels]
+    biases = [np.asarray(b) for b in layer.biases]
+    want = _numpy_level(x[:, 1:], groups, kernels, biases)
+    np.testing.assert_allclose(np.asarray(layer(x[:, 1:])), want, atol=1e-4)
+    # Sliding: reuse the previous window's outputs, recompute only the ends.
+    previous = layer(x[:, :20])
+    slid = layer.slide(previous, x[:, 1:], 2, 3)
+    np.testing.assert_allclose(np.asarray(slid), want, atol=1e-4)
+
+
+def _copy_weights(src, dst):
+    for ws, wd in zip(src.weights, dst.weights):
+        wd.assign(ws)
+
+
+def _randomize(model, seed=0):
+    """Non-zero biases too, so that the zero padding of a window's edges matters."""
+    rng = np.random.RandomState(seed)
+    for w in model.weights:
+        w.assign(0.3 * rng.normal(size=w.shape).astype("float32"))
+
+
+@pytest.mark.parametrize("short_window, kernel_size, rollout", [
+    (20, 5, "unrolled"), (20, 5, "loop"), (12, 3, "unrolled"), (8, 5, "unrolled")])
+def test_sliding_rollout_matches_full_recompute(short_window, kernel_size, rollout):
+    """reuse_convolutions changes the cost, not the function (#8: within 1e-5)."""
+    kwargs = dict(SMALL, short_window=short_window, kernel_size=kernel_size, rollout=rollout)
+    full = CHA(**kwargs, reuse_convolutions=False)
+    sliding = CHA(**kwargs, reuse_convolutions=True)
+    x = _x(54)
+    full(x), sliding(x)
+    _randomize(full)
+    _copy_weights(full, sliding)
+    a, b = np.asarray(full(x)), np.asarray(sliding(x))
+    assert np.abs(a - x[:, -1:]).max() > 0.1  # the model does move away from the seed
+    np.testing.assert_allclose(b, a, atol=1e-5, rtol=0)
+
+
+def test_slide_window_equals_encoding_the_slid_window():
     h = build_hierarchy(H36M)
-    a = HierarchicalConv1D(h.h1_inputs, 16, dropout=0.0)
-    b = HierarchicalConv1D(h.h1_inputs, 16, dropout=0.0, implementation="per_node")
-    a(x), b(x)
-    for wa, wb in zip(a.weights, b.weights):
-        wb.assign(wa)
-    np.testing.assert_allclose(np.asarray(a(x)), np.asarray(b(x)), atol=1e-5)
+    enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=(4, 8, 8), units=6)
+    rng = np.random.RandomState(1)
+    frames = rng.normal(size=(2, 21, 54)).astype("float32")
+    enc(frames[:, :20])
+    for w in enc.weights:
+        w.assign(0.3 * rng.normal(size=w.shape).astype("float32"))
+    _, levels = enc.encode_window(frames[:, :20])
+    feature, slid = enc.slide_window(levels, frames[:, 1:])
+    want_feature, want_levels = enc.encode_window(frames[:, 1:])
+    for got, want in zip(slid, want_levels):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(feature), np.asarray(want_feature), atol=1e-5)
+    # Reusing the previous outputs is what makes it cheaper: a stale `levels`
+    # (not the previous window's) gives a different answer.
+    _, other = enc.encode_window(rng.normal(size=(2, 20, 54)).astype("float32"))
+    stale, _ = enc.slide_window(other, frames[:, 1:])
+    assert not np.allclose(np.asarray(stale), np.asarray(want_feature), atol=1e-3)
+
+
+def test_training_with_dropout_uses_full_recompute_and_fresh_masks():
+    model = CHA(**SMALL, dropout=0.5, reuse_convolutions=True)
+    x = _x(54)
+    a = np.asarray(model(x, training=True))
+    b = np.asarray(model(x, training=True))
+    assert not np.allclose(a, b)
+
+
+def test_mixed_bfloat16_precision():
+    x, y = _x(54, n=4), _x(54, n=4, seed=1)[:, :25]
+    fp32 = CHA(**SMALL)
+    mixed = CHA(**SMALL, precision="mixed_bfloat16")
+    fp32(x), mixed(x)
+    _randomize(fp32)
+    _copy_weights(fp32, mixed)
+    assert all(w.dtype == "float32" for w in mixed.weights)
+    assert mixed.short_encoder.h2.compute_dtype == "bfloat16"
+    out = mixed(x)
+    assert out.dtype == "float32"
+    a, b = np.asarray(fp32(x)), np.asarray(out)
+    assert 0 < np.abs(a - b).max() < 0.1 * np.abs(a - x[:, -1:]).max()
+    assert check_config_round_trip(mixed).precision == "mixed_bfloat16"
+    check_save_load_equal(mixed, x)
+    from keras_test_helper import check_training_step
+    check_training_step(mixed, x, y, loss_fn=lambda t, p: tf.reduce_mean(mixed.prediction_loss(t, p)))
+    with pytest.raises(ValueError, match="precision"):
+        CHA(precision="float16")
