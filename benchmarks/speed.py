@@ -117,16 +117,19 @@ def latency(runs, precisions):
         out[f"tf_function_{tag}_b1_ms"] = 1e3 * _median_time(
             lambda: f(tf.constant(x1)).numpy(), runs)
     for precision in precisions:
-        model = CHA(precision=precision)
-        model.build((None, 50, 54))
-        with tempfile.TemporaryDirectory() as d:
-            loaded = tf.saved_model.load(export_model(model, stats, "h36m", d))
-            serve = loaded.signatures["serving_default"]
-            out[f"saved_model_{precision}_b1_ms"] = 1e3 * _median_time(
-                lambda: serve(seed=tf.constant(raw1))["prediction"].numpy(), runs)
-            t = _median_time(lambda: serve(seed=tf.constant(raw64))["prediction"].numpy(),
-                             max(3, runs // 5))
-            out[f"saved_model_{precision}_b64_forecasts_per_s"] = 64 / t
+        for jit in (False, True):
+            model = CHA(precision=precision)
+            model.build((None, 50, 54))
+            tag = f"{precision}{'_xla' if jit else ''}"
+            with tempfile.TemporaryDirectory() as d:
+                loaded = tf.saved_model.load(
+                    export_model(model, stats, "h36m", d, jit_compile=jit))
+                serve = loaded.signatures["serving_default"]
+                out[f"saved_model_{tag}_b1_ms"] = 1e3 * _median_time(
+                    lambda: serve(seed=tf.constant(raw1))["prediction"].numpy(), runs)
+                t = _median_time(lambda: serve(seed=tf.constant(raw64))["prediction"].numpy(),
+                                 max(3, runs // 5))
+                out[f"saved_model_{tag}_b64_forecasts_per_s"] = 64 / t
     return out
 
 

@@ -30,8 +30,11 @@ class HierarchicalEncoder(keras.layers.Layer):
       units: size of the output feature (256).
       kernel_size, dropout, negative_slope: as in ``HierarchicalConv1D``.
       feature_activation: activation of the output FC ("leaky_relu" or None).
-      implementations: per level, ``HierarchicalConv1D``'s implementation; the
-        default is the fastest measured on CPU (``benchmarks/layers.py``).
+      implementations, inference_implementations: per level,
+        ``HierarchicalConv1D``'s implementation in training and at inference;
+        the defaults are the fastest measured on CPU (``benchmarks/layers.py``,
+        ``benchmarks/speed.py``): per-node convolutions have the cheaper
+        backward pass, the fused product the fewer ops for a forecast.
 
     Example:
       >>> from cha_tf.skeleton import H36M, build_hierarchy
@@ -44,7 +47,8 @@ class HierarchicalEncoder(keras.layers.Layer):
     def __init__(self, h1_inputs, h2_inputs, h3_inputs, filters=(64, 256, 320), units=256,
                  kernel_size=5, dropout=0.2, negative_slope=0.2,
                  feature_activation="leaky_relu",
-                 implementations=("fused", "per_node", "per_node"), **kwargs):
+                 implementations=("fused", "per_node", "per_node"),
+                 inference_implementations=("fused", "fused", "fused"), **kwargs):
         super().__init__(**kwargs)
         self.h1_inputs = [list(map(int, g)) for g in h1_inputs]
         self.h2_inputs = [list(map(int, g)) for g in h2_inputs]
@@ -58,17 +62,23 @@ class HierarchicalEncoder(keras.layers.Layer):
         self.negative_slope = float(negative_slope)
         self.feature_activation = feature_activation
         self.implementations = tuple(implementations)
-        if len(self.implementations) != 3:
-            raise ValueError(f"implementations must hold 3 values (H1, H2, H3), got {implementations}")
+        self.inference_implementations = tuple(inference_implementations)
+        for name, value in (("implementations", self.implementations),
+                            ("inference_implementations", self.inference_implementations)):
+            if len(value) != 3:
+                raise ValueError(f"{name} must hold 3 values (H1, H2, H3), got {list(value)}")
         common = dict(kernel_size=self.kernel_size, dropout=self.dropout,
                       negative_slope=self.negative_slope, dtype=self.dtype_policy)
-        impl = self.implementations
+        impl, infer = self.implementations, self.inference_implementations
         self.h1 = HierarchicalConv1D(self.h1_inputs, self.filters[0], name="h1",
-                                     implementation=impl[0], **common)
+                                     implementation=impl[0], inference_implementation=infer[0],
+                                     **common)
         self.h2 = HierarchicalConv1D(channel_groups(self.h2_inputs, self.filters[0]),
-                                     self.filters[1], name="h2", implementation=impl[1], **common)
+                                     self.filters[1], name="h2", implementation=impl[1],
+                                     inference_implementation=infer[1], **common)
         self.h3 = HierarchicalConv1D(channel_groups(self.h3_inputs, self.filters[1]),
-                                     self.filters[2], name="h3", implementation=impl[2], **common)
+                                     self.filters[2], name="h3", implementation=impl[2],
+                                     inference_implementation=infer[2], **common)
         self.feature = keras.layers.Dense(self.units, name="feature", dtype=self.dtype_policy)
 
     def build(self, input_shape):
@@ -87,9 +97,9 @@ class HierarchicalEncoder(keras.layers.Layer):
     def levels(self):
         return (self.h1, self.h2, self.h3)
 
-    def prepare_weights(self):
-        """Per level, ``HierarchicalConv1D.prepare_weights()``."""
-        return tuple(level.prepare_weights() for level in self.levels)
+    def prepare_weights(self, training=False):
+        """Per level, ``HierarchicalConv1D.prepare_weights(training)``."""
+        return tuple(level.prepare_weights(training) for level in self.levels)
 
     def call(self, inputs, training=None, prepared=None):
         prepared = prepared or (None,) * 3
@@ -147,5 +157,6 @@ class HierarchicalEncoder(keras.layers.Layer):
             "negative_slope": self.negative_slope,
             "feature_activation": self.feature_activation,
             "implementations": list(self.implementations),
+            "inference_implementations": list(self.inference_implementations),
         })
         return config

@@ -35,9 +35,13 @@ FRAME_RATE_HZ = 25.0
 class ServingModule(tf.Module):
     """Wraps a CHA model with its statistics behind explicit serving signatures."""
 
-    def __init__(self, model, stats, dataset, metadata_path):
+    def __init__(self, model, stats, dataset, metadata_path, jit_compile=False):
         super().__init__(name="cha_serving")
         self.model = model
+        # The forecast itself may be XLA-compiled (fewer, fused kernels: about
+        # half the batch-1 latency on CPU); the shape checks around it cannot.
+        forward = lambda x: self.model(x, training=False)  # noqa: E731
+        self._forward = tf.function(forward, jit_compile=True) if jit_compile else forward
         mean = np.asarray(stats["mean"], np.float32)
         std = np.asarray(stats["std"], np.float32)
         used = np.asarray(stats["used_dims"], np.int32)
@@ -86,14 +90,14 @@ class ServingModule(tf.Module):
     def _serve(self, seed):
         seed = self._check(seed, "seed", self.num_raw_dims)
         x = (tf.gather(seed, self._used, axis=-1) - self._mean_used) / self._std_used
-        y = self.model(x, training=False)
+        y = self._forward(x)
         raw_used = y * self._std_used + self._mean_used
         raw = tf.einsum("btu,ud->btd", raw_used, self._select) + self._dropped_mean
         return {"prediction": raw}
 
     def _predict_normalized(self, observed):
         observed = self._check(observed, "observed", self.num_used_dims)
-        return {"prediction": self.model(observed, training=False)}
+        return {"prediction": self._forward(observed)}
 
 
 def next_version(export_base):
@@ -104,8 +108,13 @@ def next_version(export_base):
     return max(versions, default=0) + 1
 
 
-def export_model(model, stats, dataset, export_base, version=None, extra_metadata=None):
+def export_model(model, stats, dataset, export_base, version=None, extra_metadata=None,
+                 jit_compile=False):
     """Export ``model`` to ``export_base/version``; returns the final path.
+
+    ``jit_compile`` XLA-compiles the forecast inside the signatures (the
+    serving binary must then include XLA's CPU/GPU JIT, as TensorFlow and
+    TF Serving's standard builds do).
 
     Raises:
       FileExistsError: ``version`` already exists (nothing is overwritten).
@@ -123,12 +132,12 @@ def export_model(model, stats, dataset, export_base, version=None, extra_metadat
         meta = {"dataset": dataset, "horizon": int(model.horizon),
                 "observed_frames": int(model.observed_frames), "frame_rate_hz": FRAME_RATE_HZ,
                 "num_raw_dims": len(stats["mean"]), "num_used_dims": len(stats["used_dims"]),
-                "stats": stats, "model_config": model.get_config()}
+                "stats": stats, "model_config": model.get_config(), "jit_compile": bool(jit_compile)}
         meta.update(extra_metadata or {})
         meta_src = os.path.join(tmp, "_metadata_src.json")
         with open(meta_src, "w") as f:
             json.dump(meta, f)
-        module = ServingModule(model, stats, dataset, meta_src)
+        module = ServingModule(model, stats, dataset, meta_src, jit_compile=jit_compile)
         out = os.path.join(tmp, "model")
         tf.saved_model.save(module, out, signatures={
             "serving_default": module.serve.get_concrete_function(),
@@ -139,7 +148,8 @@ def export_model(model, stats, dataset, export_base, version=None, extra_metadat
     return final
 
 
-def export_run(model_dir, export_base, version=None, checkpoint=None, precision=None):
+def export_run(model_dir, export_base, version=None, checkpoint=None, precision=None,
+               jit_compile=False):
     """Export a ``train.py`` run's checkpoint (latest by default).
 
     ``precision`` (``"float32"`` / ``"mixed_bfloat16"``) overrides the run's
@@ -149,7 +159,8 @@ def export_run(model_dir, export_base, version=None, checkpoint=None, precision=
     overrides = {"precision": precision} if precision else None
     model, stats, config, path = run_config.load_run(model_dir, checkpoint, overrides)
     return export_model(model, stats, config["flags"]["dataset"], export_base, version,
-                        {"checkpoint": path, "git_commit": config.get("git_commit")})
+                        {"checkpoint": path, "git_commit": config.get("git_commit")},
+                        jit_compile=jit_compile)
 
 
 def read_metadata(export_path):
@@ -173,7 +184,7 @@ def main(argv):
     if not FLAGS.model_dir or not FLAGS.export_dir:
         raise app.UsageError("--model_dir and --export_dir are required")
     path = export_run(FLAGS.model_dir, FLAGS.export_dir, FLAGS.version, FLAGS.checkpoint,
-                      FLAGS.precision)
+                      FLAGS.precision, FLAGS.jit_compile)
     print(f"exported {path}")
     return 0
 
@@ -186,5 +197,6 @@ if __name__ == "__main__":
     flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
     flags.DEFINE_enum("precision", None, ["float32", "mixed_bfloat16"],
                       "Compute precision of the served graph (default: the run's).")
+    flags.DEFINE_bool("jit_compile", False, "XLA-compile the forecast in the served graph.")
     FLAGS = flags.FLAGS
     app.run(main)

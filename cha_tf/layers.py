@@ -45,7 +45,7 @@ class HierarchicalConv1D(keras.layers.Layer):
 
     def __init__(self, groups, filters, kernel_size=5, dropout=0.2, negative_slope=0.2,
                  kernel_initializer="glorot_uniform", bias_initializer="zeros",
-                 implementation="per_node", **kwargs):
+                 implementation="per_node", inference_implementation=None, **kwargs):
         super().__init__(**kwargs)
         self.groups = [[int(i) for i in g] for g in groups]
         if not self.groups or any(not g for g in self.groups):
@@ -60,6 +60,11 @@ class HierarchicalConv1D(keras.layers.Layer):
             raise ValueError(
                 f"implementation must be one of {IMPLEMENTATIONS}, got {implementation!r}")
         self.implementation = implementation
+        inference_implementation = inference_implementation or implementation
+        if inference_implementation not in IMPLEMENTATIONS:
+            raise ValueError(f"inference_implementation must be one of {IMPLEMENTATIONS}, "
+                             f"got {inference_implementation!r}")
+        self.inference_implementation = inference_implementation
         self.dropout_layer = keras.layers.Dropout(self.dropout, name="dropout",
                                                   dtype=self.dtype_policy)
         # Fused layout: node inputs padded to the widest node with a zero channel.
@@ -106,25 +111,29 @@ class HierarchicalConv1D(keras.layers.Layer):
                 name=f"node{n}_bias", shape=(self.filters,), initializer=self.bias_initializer))
         self.dropout_layer.build(tuple(input_shape[:-1]) + (self.filters * self.num_nodes,))
 
+    def _implementation(self, training):
+        return self.implementation if training else self.inference_implementation
+
     def call(self, inputs, training=None, prepared=None):
         left = (self.kernel_size - 1) // 2
-        y = self._convolve(inputs, left, self.kernel_size - 1 - left, prepared)
+        y = self._convolve(inputs, left, self.kernel_size - 1 - left, prepared,
+                           self._implementation(training))
         return self.dropout_layer(self._activation(y), training=training)
 
     def _activation(self, y):
         return ops.leaky_relu(y, negative_slope=self.negative_slope)
 
-    def prepare_weights(self):
+    def prepare_weights(self, training=False):
         """The weights in the form the implementation computes with, in the compute dtype.
 
         ``per_node``: the nodes' kernels and biases; ``fused``: one ``[N, K*C, F]``
         kernel (zero rows where a node reads fewer than C channels) and ``[N, F]``
         biases. Preparing them costs a cast or a copy of every kernel, so a caller
         that applies the level many times (the 25 rollout steps) prepares them
-        once and passes them as ``prepared``.
+        once and passes them as ``prepared`` (to calls with the same ``training``).
         """
         dtype = self.compute_dtype
-        if self.implementation == "per_node":
+        if self._implementation(training) == "per_node":
             return (tuple(ops.cast(w, dtype) for w in self.kernels),
                     tuple(ops.cast(b, dtype) for b in self.biases))
         k, c, f = self.kernel_size, self.max_inputs, self.filters
@@ -141,14 +150,15 @@ class HierarchicalConv1D(keras.layers.Layer):
             return inputs[..., g[0]:g[0] + len(g)]
         return ops.take(inputs, g, axis=-1)
 
-    def _convolve(self, inputs, pad_left, pad_right, prepared=None):
+    def _convolve(self, inputs, pad_left, pad_right, prepared, implementation):
         """Pre-activation outputs ``[B, T', N*F]`` of the 'valid' positions of
         ``inputs`` ``[B, T, Cin]`` padded with ``pad_left`` / ``pad_right`` zero frames."""
-        prepared = self.prepare_weights() if prepared is None else prepared
+        if prepared is None:
+            prepared = self.prepare_weights(training=implementation != self.inference_implementation)
         inputs = ops.cast(inputs, self.compute_dtype)
         if pad_left or pad_right:
             inputs = ops.pad(inputs, [[0, 0], [pad_left, pad_right], [0, 0]])
-        if self.implementation == "fused":
+        if implementation == "fused":
             return self._fused(inputs, *prepared)
         kernels, biases = prepared
         if self._split_cuts is not None:
@@ -195,8 +205,9 @@ class HierarchicalConv1D(keras.layers.Layer):
         k = self.kernel_size
         left, right = (k - 1) // 2, k - 1 - (k - 1) // 2
         steps = inputs.shape[1]
+        impl = self.inference_implementation
         if recompute_left + recompute_right >= steps:
-            return self._activation(self._convolve(inputs, left, right, prepared))
+            return self._activation(self._convolve(inputs, left, right, prepared, impl))
         a, b = recompute_left, recompute_right
         # Positions [0, a) read input frames [-left, a + right), positions
         # [T - b, T) frames [T - b - left, T + right). Both spans are brought to
@@ -207,13 +218,15 @@ class HierarchicalConv1D(keras.layers.Layer):
         tail = ops.pad(inputs[:, steps - b - left:],
                        [[0, 0], [span - (b + left + right), right], [0, 0]])
         both = self._activation(
-            self._convolve(ops.concatenate([head, tail], axis=0), 0, 0, prepared))
+            self._convolve(ops.concatenate([head, tail], axis=0), 0, 0, prepared, impl))
         batch = ops.shape(inputs)[0]
         previous = ops.cast(previous, both.dtype)
-        return ops.concatenate([
+        out = ops.concatenate([
             both[:batch, :a],
             previous[:, a + 1:steps - b + 1],
             both[batch:, max(a, b) - b:]], axis=1)
+        # Static [?, T, N*F] even with an unknown batch (the slices above lose it).
+        return ops.reshape(out, (-1, steps, self.num_nodes * self.filters))
 
     def compute_output_shape(self, input_shape):
         return tuple(input_shape[:-1]) + (self.filters * self.num_nodes,)
@@ -229,5 +242,6 @@ class HierarchicalConv1D(keras.layers.Layer):
             "kernel_initializer": keras.initializers.serialize(self.kernel_initializer),
             "bias_initializer": keras.initializers.serialize(self.bias_initializer),
             "implementation": self.implementation,
+            "inference_implementation": self.inference_implementation,
         })
         return config

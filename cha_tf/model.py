@@ -161,9 +161,11 @@ class CHA(keras.Model):
         c = self.short_window
         buffer = ops.pad(inputs[:, -c:, :], [[0, 0], [0, self.horizon], [0, 0]])
         chm = self.encoder_type == "chm"
+        sliding = chm and self.reuse_convolutions and not (training and self.dropout > 0)
         # The H levels' weights are prepared (cast / fused) once for all 25 steps.
-        weights = self.short_encoder.prepare_weights() if chm else None
-        if chm and self.reuse_convolutions and not (training and self.dropout > 0):
+        weights = (self.short_encoder.prepare_weights(training=bool(training) and not sliding)
+                   if chm else None)
+        if sliding:
             return self._rollout_sliding(buffer, long_feature, weights)[:, c:, :]
 
         def step(k, buf):
@@ -199,8 +201,11 @@ class CHA(keras.Model):
         return state[0]
 
     def _window(self, buffer, k):
-        return ops.slice(buffer, (0, k, 0), (ops.shape(buffer)[0], self.short_window,
-                                             self.num_dims))
+        window = ops.slice(buffer, (0, k, 0), (ops.shape(buffer)[0], self.short_window,
+                                               self.num_dims))
+        # Keep the static frame count when the batch is unknown (SavedModel
+        # signatures): the sliding levels plan their recomputation with it.
+        return ops.reshape(window, (-1, self.short_window, self.num_dims))
 
     def _write(self, buffer, k, frame):
         # Write frame k + C; the slot still holds zeros, so adding it through a

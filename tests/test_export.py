@@ -107,3 +107,22 @@ def test_saved_model_predictor_matches_keras(tiny_run, tmp_path):
     b = saved_model_predictor(path)(x)
     assert np.max(np.abs(a - b)) < 1e-5
     assert export.read_metadata(path)["stats"]["used_dims"] == stats["used_dims"]
+
+
+def test_xla_and_bf16_exports(tiny_run, tmp_path):
+    """--jit_compile serves the same function; --precision=mixed_bfloat16 a close one."""
+    from cha_tf import export, run_config
+    from cha_tf.predictors import keras_predictor, saved_model_predictor
+    model, _, _, _ = run_config.load_run(tiny_run)
+    x = np.random.RandomState(2).normal(size=(3, 50, model.num_dims)).astype(np.float32)
+    want = keras_predictor(model)(x)
+    base = str(tmp_path / "e")
+    xla = export.export_run(tiny_run, base, jit_compile=True)
+    assert export.read_metadata(xla)["jit_compile"] is True
+    assert np.max(np.abs(saved_model_predictor(xla)(x) - want)) < 1e-5
+    bf16 = export.export_run(tiny_run, base, precision="mixed_bfloat16")
+    assert export.read_metadata(bf16)["model_config"]["precision"] == "mixed_bfloat16"
+    err = np.max(np.abs(saved_model_predictor(bf16)(x) - want))
+    assert 0 < err < 0.1 * np.max(np.abs(want - x[:, -1:])) + 0.05
+    with pytest.raises(ValueError, match="model_overrides"):
+        run_config.load_run(tiny_run, model_overrides={"filters": (1, 1, 1)})

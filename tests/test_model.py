@@ -234,3 +234,14 @@ def test_mixed_bfloat16_precision():
     check_training_step(mixed, x, y, loss_fn=lambda t, p: tf.reduce_mean(mixed.prediction_loss(t, p)))
     with pytest.raises(ValueError, match="precision"):
         CHA(precision="float16")
+
+
+def test_training_and_inference_implementations_compute_the_same_function():
+    """Training runs per-node convolutions, inference the fused product (defaults)."""
+    model = CHA(**SMALL, dropout=0.0, reuse_convolutions=False)
+    x = _x(54)
+    model(x)
+    _randomize(model)
+    assert model.short_encoder.h2.implementation != model.short_encoder.h2.inference_implementation
+    np.testing.assert_allclose(np.asarray(model(x, training=True)), np.asarray(model(x)),
+                               atol=1e-5, rtol=0)
