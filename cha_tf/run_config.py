@@ -73,7 +73,8 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
     """Rebuild a trained CHA from its run directory.
 
     Args:
-      model_dir: the ``--model_dir`` of ``train.py``.
+      model_dir: the ``--model_dir`` of ``train.py``, or a pretrained folder
+        (``cha_tf.pretrained``).
       checkpoint: a step number (``ckpt-N``), a checkpoint path, or None for
         the latest.
       model_overrides: CHA arguments that change how, not what, it computes
@@ -94,6 +95,15 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         raise ValueError(f"model_overrides may only set {sorted(allowed)}, got {sorted(overrides)}")
     model = CHA.from_config({**config["model"], **overrides})
     model.build((None, model.observed_frames, model.num_dims))
+    from cha_tf import pretrained
+    if pretrained.is_pretrained(model_dir):
+        if checkpoint is not None:
+            raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); "
+                             f"--checkpoint={checkpoint} does not apply")
+        pretrained.load_weights(model, model_dir)
+        path = os.path.join(model_dir, pretrained.WEIGHTS_FILE)
+        _check_stats(model_dir, stats, model)
+        return model, stats, config, path
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     if checkpoint is None:
         path = tf.train.latest_checkpoint(ckpt_dir)
@@ -110,7 +120,11 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
     else:
         path = str(checkpoint)
     tf.train.Checkpoint(model=model).restore(path).expect_partial().assert_existing_objects_matched()
+    _check_stats(model_dir, stats, model)
+    return model, stats, config, path
+
+
+def _check_stats(model_dir, stats, model):
     if len(stats["used_dims"]) != model.num_dims:
         raise ValueError(
             f"{model_dir}: statistics use {len(stats['used_dims'])} dims, the model {model.num_dims}")
-    return model, stats, config, path

@@ -1,0 +1,110 @@
+"""Compact pretrained weights: a run's checkpoint as float16 arrays + config + stats.
+
+  python -m cha_tf.pretrained --model_dir=runs/h36m_paper --checkpoint=1000 \\
+      --output_dir=pretrained/h36m
+
+A pretrained folder holds ``weights.npz`` (one float16 array per variable,
+keyed by its path inside the model), the run's ``config.json`` and
+``stats.json``. ``cha_tf.run_config.load_run`` (and so ``eval.py
+--model_dir`` and ``python -m cha_tf.export --model_dir``) reads such a folder
+like a run directory. Loading casts the weights back to float32; the
+published results of a pretrained folder are computed from the rounded
+weights, so they reproduce exactly.
+"""
+
+import json
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+__all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights"]
+
+WEIGHTS_FILE = "weights.npz"
+
+
+def is_pretrained(path):
+    return os.path.isfile(os.path.join(path, WEIGHTS_FILE))
+
+
+def _key(variable):
+    # Drop the model's own (instance-numbered) name: "cha_3/long_encoder/h1/node0_kernel".
+    return variable.path.split("/", 1)[1]
+
+
+def save_pretrained(model, stats, config, output_dir, dtype="float16", source=None):
+    """Write ``model``'s weights (as ``dtype``), ``config`` and ``stats`` to ``output_dir``.
+
+    Refuses an existing ``output_dir`` (nothing is overwritten) and writes
+    through a temporary folder, so a failure leaves nothing behind.
+    """
+    from cha_tf import run_config
+    if os.path.exists(output_dir):
+        raise FileExistsError(f"{output_dir} already exists; pretrained folders are never "
+                              "overwritten")
+    arrays = {}
+    for v in model.weights:
+        value = np.asarray(v.numpy())
+        if np.abs(value).max(initial=0) >= np.finfo(dtype).max:
+            raise ValueError(f"{v.path} does not fit {dtype} (max |w| {np.abs(value).max()})")
+        arrays[_key(v)] = value.astype(dtype)
+    parent = os.path.dirname(os.path.abspath(output_dir))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".pretrained-", dir=parent)
+    try:
+        np.savez_compressed(os.path.join(tmp, WEIGHTS_FILE), **arrays)
+        config = dict(config, model=model.get_config(), pretrained={
+            "dtype": dtype, "source": source, "num_weights": len(arrays)})
+        run_config.write_json_atomic(os.path.join(tmp, run_config.CONFIG_FILE), config)
+        run_config.write_json_atomic(os.path.join(tmp, run_config.STATS_FILE), stats)
+        for name in os.listdir(tmp):
+            os.chmod(os.path.join(tmp, name), 0o644)
+        os.chmod(tmp, 0o755)
+        os.rename(tmp, output_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return output_dir
+
+
+def load_weights(model, path):
+    """Assign a pretrained folder's weights to a built ``model`` (float32)."""
+    file = os.path.join(path, WEIGHTS_FILE)
+    with np.load(file) as data:
+        stored = {k: data[k] for k in data.files}
+    keys = {_key(v): v for v in model.weights}
+    missing, unexpected = sorted(set(keys) - set(stored)), sorted(set(stored) - set(keys))
+    if missing or unexpected:
+        raise ValueError(f"{file} does not match the model: missing {missing[:5]}, "
+                         f"unexpected {unexpected[:5]}")
+    for k, v in keys.items():
+        if tuple(stored[k].shape) != tuple(v.shape):
+            raise ValueError(f"{file}: {k} has shape {stored[k].shape}, the model {tuple(v.shape)}")
+        v.assign(stored[k].astype(v.dtype))
+
+
+def main(argv):
+    from absl import app
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    if not FLAGS.model_dir or not FLAGS.output_dir:
+        raise app.UsageError("--model_dir and --output_dir are required")
+    from cha_tf import run_config
+    model, stats, config, path = run_config.load_run(FLAGS.model_dir, FLAGS.checkpoint)
+    out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype,
+                          source={"checkpoint": os.path.relpath(path),
+                                  "git_commit": config.get("git_commit")})
+    size = os.path.getsize(os.path.join(out, WEIGHTS_FILE)) / 2 ** 20
+    print(f"wrote {out} ({size:.1f} MB of {FLAGS.dtype} weights from {path})")
+    return 0
+
+
+if __name__ == "__main__":
+    from absl import app, flags
+    flags.DEFINE_string("model_dir", None, "A train.py run directory.")
+    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
+    flags.DEFINE_string("output_dir", None, "The pretrained folder to create.")
+    flags.DEFINE_enum("dtype", "float16", ["float16", "float32"], "Stored weight precision.")
+    FLAGS = flags.FLAGS
+    app.run(main)

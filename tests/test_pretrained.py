@@ -1,0 +1,75 @@
+import glob
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_script
+
+
+def test_pretrained_round_trip_and_refusals(tiny_run, tmp_path):
+    from cha_tf import pretrained, run_config
+    from cha_tf.predictors import keras_predictor
+    model, stats, config, _ = run_config.load_run(tiny_run)
+    out = str(tmp_path / "pre")
+    run_script(["-m", "cha_tf.pretrained", f"--model_dir={tiny_run}", f"--output_dir={out}"])
+    assert pretrained.is_pretrained(out)
+    with np.load(os.path.join(out, pretrained.WEIGHTS_FILE)) as data:
+        assert {data[k].dtype for k in data.files} == {np.dtype("float16")}
+        assert len(data.files) == len(model.weights)
+    loaded, loaded_stats, loaded_config, path = run_config.load_run(out)
+    assert loaded_stats == stats and loaded_config["model"] == model.get_config()
+    for a, b in zip(model.weights, loaded.weights):  # float16-rounded copies
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-3, atol=1e-4)
+    x = np.random.RandomState(0).normal(size=(2, 50, model.num_dims)).astype("float32")
+    assert np.max(np.abs(keras_predictor(loaded)(x) - keras_predictor(model)(x))) < 0.02
+    # The pretrained folder evaluates and exports like a run directory.
+    j = str(tmp_path / "e.json")
+    run_script(["eval.py", f"--model_dir={out}", f"--output_json={j}"])
+    assert json.load(open(j))["model"].startswith("CHA (pre")
+    with pytest.raises(FileExistsError):
+        pretrained.save_pretrained(model, stats, config, out)
+    with pytest.raises(ValueError, match="pretrained folder"):
+        run_config.load_run(out, checkpoint=5)
+    # Weights that do not match the config are refused by name.
+    broken = str(tmp_path / "broken")
+    os.makedirs(broken)
+    for name in ("config.json", "stats.json"):
+        with open(os.path.join(out, name)) as src, open(os.path.join(broken, name), "w") as dst:
+            dst.write(src.read())
+    with np.load(os.path.join(out, pretrained.WEIGHTS_FILE)) as data:
+        arrays = {k: data[k] for k in data.files[1:]}
+    np.savez(os.path.join(broken, pretrained.WEIGHTS_FILE), **arrays)
+    with pytest.raises(ValueError, match="missing"):
+        run_config.load_run(broken)
+
+
+PUBLISHED = sorted(glob.glob(os.path.join(ROOT, "pretrained", "*", "eval_srnn8.json")))
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("result_file", PUBLISHED, ids=lambda p: os.path.basename(os.path.dirname(p)))
+def test_pretrained_weights_reproduce_published_results(result_file):
+    """#9: the shipped weights give the shipped numbers on the real data (within 0.005)."""
+    import data_utils
+    from cha_tf import run_config
+    from cha_tf.predictors import keras_predictor
+    folder = os.path.dirname(result_file)
+    model, stats, config, _ = run_config.load_run(folder)
+    name = config["flags"]["dataset"]
+    archive = os.path.join(os.environ["CHA_DATA_DIR"],
+                           {"h36m": "h3.6m.zip", "cmu": "cmu_mocap.zip"}[name])
+    if not os.path.exists(archive):
+        pytest.skip(f"{archive} not found")
+    dataset = data_utils.load_dataset(name, archive, stats=data_utils.NormStats.from_dict(stats))
+    got = data_utils.evaluate(keras_predictor(model), dataset, model_name="pretrained")
+    want = json.load(open(result_file))
+    assert sorted(got["actions"]) == sorted(want["actions"])
+    for action, row in want["actions"].items():
+        np.testing.assert_allclose(got["actions"][action]["mean"], row["mean"], atol=0.005,
+                                   err_msg=f"{folder}: {action}")
+    np.testing.assert_allclose(got["average"]["mean"], want["average"]["mean"], atol=0.005)
+    zero_velocity = want["baselines"]["zero_velocity"]["average"]["mean"] if "baselines" in want else None
+    if zero_velocity and name == "h36m":  # the first target of #9
+        assert all(a < b for a, b in zip(want["average"]["mean"], zero_velocity))
