@@ -133,8 +133,7 @@ def main(argv):
     if os.path.isfile(config_path):
         previous = run_config.read_run_config(model_dir)
         changed = [k for k in run_config.RESUME_KEYS
-                   if previous["flags"].get(k, run_config.RESUME_DEFAULTS.get(k))
-                   != flag_values.get(k)]
+                   if previous["flags"].get(k) != flag_values.get(k)]
         if changed:
             raise app.UsageError(
                 f"{model_dir} holds a run with different settings ("

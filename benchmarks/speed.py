@@ -134,18 +134,35 @@ def latency(runs, precisions):
 
 
 def training_run_memory(iterations=20):
-    """Peak RSS of a real `train.py` run (synthetic data, full model, default flags)."""
+    """Peak RSS of a real `train.py` run (synthetic data, full model, default flags).
+
+    Read from the child's own high-water mark (``VmHWM``, which restarts at
+    exec), not from ``RUSAGE_CHILDREN``, which counts the pages a forked child
+    shares with this (large) process.
+    """
     with tempfile.TemporaryDirectory() as d:
         cmd = [sys.executable, os.path.join(ROOT, "train.py"), "--dataset=synthetic",
                f"--model_dir={d}/run", f"--cache_dir={d}/cache", f"--iterations={iterations}",
                "--eval_every=0", f"--checkpoint_every={iterations}", "--log_every=10"]
         t = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        log = open(os.path.join(d, "log.txt"), "w")
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        peak_kb = 0
+        while proc.poll() is None:
+            try:
+                with open(f"/proc/{proc.pid}/status") as f:
+                    for line in f:
+                        if line.startswith("VmHWM:"):
+                            peak_kb = max(peak_kb, int(line.split()[1]))
+            except OSError:
+                pass
+            time.sleep(0.2)
+        log.close()
         if proc.returncode:
-            raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
+            with open(os.path.join(d, "log.txt")) as f:
+                raise RuntimeError(f"{' '.join(cmd)} failed:\n{f.read()[-2000:]}")
         wall = time.perf_counter() - t
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    return {"train_py_peak_rss_mb": peak, "train_py_iterations": iterations,
+    return {"train_py_peak_rss_mb": peak_kb / 1024, "train_py_iterations": iterations,
             "train_py_wall_s": wall}
 
 

@@ -8,6 +8,10 @@ __all__ = ["HierarchicalConv1D", "IMPLEMENTATIONS"]
 IMPLEMENTATIONS = ("per_node", "fused")
 
 
+def _consecutive(channels):
+    return channels == list(range(channels[0], channels[0] + len(channels)))
+
+
 @keras.saving.register_keras_serializable(package="cha_tf")
 class HierarchicalConv1D(keras.layers.Layer):
     """A set of Conv1D nodes, each reading its own slice of the channels.
@@ -93,8 +97,7 @@ class HierarchicalConv1D(keras.layers.Layer):
         # the input at every node boundary: its gradient is one concatenation,
         # where per-node slices would each scatter into a full-size zero tensor.
         self._split_cuts, self._node_segments = None, None
-        if channels is not None and all(
-                g == list(range(g[0], g[0] + len(g))) for g in self.groups):
+        if channels is not None and all(_consecutive(g) for g in self.groups):
             cuts = sorted({0, channels} | {g[0] for g in self.groups}
                           | {g[-1] + 1 for g in self.groups})
             self._split_cuts = cuts[1:-1]
@@ -146,7 +149,7 @@ class HierarchicalConv1D(keras.layers.Layer):
     def _node_input(self, inputs, n):
         """Node ``n``'s channels: a slice where they are consecutive (H2, H3), else a gather."""
         g = self.groups[n]
-        if g == list(range(g[0], g[0] + len(g))):
+        if _consecutive(g):
             return inputs[..., g[0]:g[0] + len(g)]
         return ops.take(inputs, g, axis=-1)
 
@@ -176,7 +179,7 @@ class HierarchicalConv1D(keras.layers.Layer):
         k, c, n, f = self.kernel_size, self.max_inputs, self.num_nodes, self.filters
         channels = inputs.shape[-1]
         batch, steps = ops.shape(inputs)[0], ops.shape(inputs)[1] - (k - 1)
-        if all(g == list(range(g[0], g[0] + len(g))) for g in self.groups):
+        if all(_consecutive(g) for g in self.groups):
             # Node-major [N, B, T, C] from slices (cheap gradients).
             x = ops.stack([ops.pad(self._node_input(inputs, i), [[0, 0], [0, 0], [0, c - len(g)]])
                            for i, g in enumerate(self.groups)], axis=0)

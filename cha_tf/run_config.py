@@ -13,16 +13,16 @@ import subprocess
 import tempfile
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
-           "RESUME_KEYS", "RESUME_DEFAULTS", "load_run"]
+           "RESUME_KEYS", "load_run"]
 
 CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
 # Flags that must match when resuming into an existing model_dir.
 RESUME_KEYS = ("dataset", "actions", "batch", "lr", "eta", "l2", "dropout", "seed",
                "distance", "short_window", "synthetic_seed", "filters", "feature_units",
-               "decoder_units", "precision")
-# Their values in runs recorded before the flag existed.
-RESUME_DEFAULTS = {"precision": "float32"}
+               "decoder_units")
+# Flags that may change on resume (how, not what, is trained) are recorded in
+# config.json by each start: precision, rollout, threads, jit_compile.
 
 
 def write_json_atomic(path, obj):
