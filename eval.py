@@ -74,7 +74,11 @@ def main(argv):
         trained_on = config["flags"]["dataset"]
         stats = data_utils.NormStats.from_dict(stats_dict)
         predictor = keras_predictor(model)
-        model_name = f"CHA ({os.path.basename(os.path.normpath(_MODEL_DIR.value))}, {os.path.basename(path)})"
+        source = os.path.basename(path)
+        if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
+            origin = (config["pretrained"].get("source") or {}).get("checkpoint") or "weights"
+            source = f"{os.path.basename(origin)}, {config['pretrained']['dtype']}"
+        model_name = f"CHA ({os.path.basename(os.path.normpath(_MODEL_DIR.value))}, {source})"
         print(f"loaded {path} ({trained_on}, {model.num_dims} dims)", flush=True)
     elif _SAVED_MODEL.value:
         from cha_tf.export import read_metadata
