@@ -135,8 +135,11 @@ class HierarchicalConv1D(keras.layers.Layer):
         that applies the level many times (the 25 rollout steps) prepares them
         once and passes them as ``prepared`` (to calls with the same ``training``).
         """
+        return self._prepare(self._implementation(training))
+
+    def _prepare(self, implementation):
         dtype = self.compute_dtype
-        if self._implementation(training) == "per_node":
+        if implementation == "per_node":
             return (tuple(ops.cast(w, dtype) for w in self.kernels),
                     tuple(ops.cast(b, dtype) for b in self.biases))
         k, c, f = self.kernel_size, self.max_inputs, self.filters
@@ -157,7 +160,7 @@ class HierarchicalConv1D(keras.layers.Layer):
         """Pre-activation outputs ``[B, T', N*F]`` of the 'valid' positions of
         ``inputs`` ``[B, T, Cin]`` padded with ``pad_left`` / ``pad_right`` zero frames."""
         if prepared is None:
-            prepared = self.prepare_weights(training=implementation != self.inference_implementation)
+            prepared = self._prepare(implementation)
         inputs = ops.cast(inputs, self.compute_dtype)
         if pad_left or pad_right:
             inputs = ops.pad(inputs, [[0, 0], [pad_left, pad_right], [0, 0]])
