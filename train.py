@@ -58,6 +58,13 @@ _THREADS = flags.DEFINE_integer("threads", 0, "Intra-op threads (0: TensorFlow's
 _INTER_OP_THREADS = flags.DEFINE_integer(
     "inter_op_threads", -1, "Ops run concurrently (0: TensorFlow's default; -1: 1 on machines "
     "with at most 4 cores, TensorFlow's default otherwise).")
+_INIT_FROM = flags.DEFINE_string(
+    "init_from", None, "Warm start: a train.py run directory or a pretrained folder whose model "
+    "weights (and normalisation statistics) start this run; Adam's state and the step start "
+    "fresh. Used only while --model_dir has no checkpoint; architecture flags must match.")
+_INIT_CHECKPOINT = flags.DEFINE_string(
+    "init_checkpoint", None, "Step (or checkpoint path) of the --init_from run to start from "
+    "(default: its latest).")
 _CACHE_DIR = flags.DEFINE_string("cache_dir", None, "Parse cache (default ~/.cache/cha_tf).")
 _SYNTHETIC_SEED = flags.DEFINE_integer("synthetic_seed", 0, "Seed of the synthetic dataset.")
 
@@ -98,8 +105,51 @@ def _validate():
         errors.append("TF_CONFIG is set but --strategy is not multi_worker")
     if _DATA_DIR.value and not os.path.exists(_DATA_DIR.value):
         errors.append(f"--data_dir={_DATA_DIR.value} does not exist")
+    if _INIT_CHECKPOINT.value and not _INIT_FROM.value:
+        errors.append("--init_checkpoint needs --init_from")
+    if _INIT_FROM.value and not os.path.isfile(os.path.join(_INIT_FROM.value, "config.json")):
+        errors.append(f"--init_from={_INIT_FROM.value} is not a train.py run directory or "
+                      "pretrained folder (no config.json)")
+    if _INIT_FROM.value and _MODEL_DIR.value and (
+            os.path.abspath(_INIT_FROM.value) == os.path.abspath(_MODEL_DIR.value)):
+        errors.append("--init_from must be another run than --model_dir (rerun the same "
+                      "command to resume)")
     if errors:
         raise app.UsageError("; ".join(errors))
+
+
+# Model arguments a warm start must share with the run it starts from.
+_ARCHITECTURE = ("skeleton", "used_dims", "observed_frames", "short_window", "horizon", "filters",
+                 "feature_units", "decoder_units", "kernel_size", "encoder_type")
+
+
+def _initial_weights(model_kwargs, model_dir):
+    """``({weight key: array}, record)`` of --init_from, or ``(None, None)``."""
+    if not _INIT_FROM.value:
+        return None, None
+    import json
+
+    import tensorflow as tf
+
+    from cha_tf import run_config
+    from cha_tf.model import CHA
+    from cha_tf.pretrained import weight_key
+    if tf.train.latest_checkpoint(os.path.join(model_dir, "checkpoints")):
+        print(f"note: --init_from is not used: {model_dir} has checkpoints, so the run resumes",
+              flush=True)
+        return None, None
+    source_dir = _INIT_FROM.value
+    source, _, source_config, path = run_config.load_run(source_dir, _INIT_CHECKPOINT.value)
+    wanted = json.loads(json.dumps(CHA(**model_kwargs).get_config()))
+    have = json.loads(json.dumps(source.get_config()))
+    differ = [f"{k}: {have.get(k)} there, {wanted.get(k)} here" for k in _ARCHITECTURE
+              if have.get(k) != wanted.get(k)]
+    if differ:
+        raise app.UsageError(f"--init_from={source_dir} has another architecture ("
+                             + "; ".join(differ) + ")")
+    weights = {weight_key(w): w.numpy() for w in source.weights}
+    return weights, {"path": os.path.abspath(source_dir), "checkpoint": os.path.abspath(path),
+                     "pretrained_from": source_config.get("pretrained", {}).get("source")}
 
 
 def main(argv):
@@ -141,6 +191,9 @@ def main(argv):
                             for k in changed)
                 + "); use a new --model_dir or the same flags to resume")
         stats = data_utils.NormStats.load(stats_path)
+    elif _INIT_FROM.value:
+        # The warm-start weights were learned on their run's normalisation.
+        stats = data_utils.NormStats.load(os.path.join(_INIT_FROM.value, run_config.STATS_FILE))
 
     strategy = make_strategy(_STRATEGY.value)
     print(f"loading {_DATASET.value} from {_DATA_DIR.value or 'the synthetic cache'} ...",
@@ -166,14 +219,17 @@ def main(argv):
         return data_utils.evaluate(predictor, dataset, model_name="CHA (this run)",
                                    with_mpjpe=False)
 
-    trainer = Trainer(lambda: CHA(**model_kwargs), sampler, model_dir,
+    init_weights, init_record = _initial_weights(model_kwargs, model_dir)
+    if init_record is None and os.path.isfile(config_path):
+        init_record = previous.get("init_from")
+    trainer = Trainer(lambda: CHA(**model_kwargs), sampler, model_dir, init_weights=init_weights,
                       learning_rate=_LR.value, batch_size=_BATCH.value,
                       iterations=_ITERATIONS.value, checkpoint_every=_CHECKPOINT_EVERY.value,
                       eval_every=_EVAL_EVERY.value, log_every=_LOG_EVERY.value,
                       evaluate_fn=evaluate_fn, strategy=strategy, jit_compile=_JIT.value)
     if trainer.is_chief:
         os.makedirs(model_dir, exist_ok=True)
-        if stats is None:
+        if not os.path.isfile(stats_path):
             dataset.stats.save(stats_path)
         commit, dirty = run_config.git_commit()
         run_config.write_json_atomic(config_path, {
@@ -181,8 +237,10 @@ def main(argv):
             "package_version": cha_tf.__version__, "git_commit": commit, "git_dirty": dirty,
             "tensorflow": tf.__version__, "keras": keras.__version__,
             "train_files": dataset.train_names, "missing_files": dataset.missing_files,
-            "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "init_from": init_record,
             "replicas": strategy.num_replicas_in_sync})
+    if init_weights is not None:
+        print(f"warm start from {init_record['checkpoint']} (fresh optimizer, step 0)", flush=True)
     print(f"model: {trainer.model.count_params():,} parameters; {strategy.num_replicas_in_sync} "
           f"replica(s); model_dir {model_dir}", flush=True)
     try:

@@ -19,7 +19,7 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights"]
+__all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights", "weight_key"]
 
 WEIGHTS_FILE = "weights.npz"
 
@@ -28,8 +28,9 @@ def is_pretrained(path):
     return os.path.isfile(os.path.join(path, WEIGHTS_FILE))
 
 
-def _key(variable):
-    # Drop the model's own (instance-numbered) name: "cha_3/long_encoder/h1/node0_kernel".
+def weight_key(variable):
+    """A weight's path without the model's own (instance-numbered) name:
+    ``cha_3/long_encoder/h1/node0_kernel`` -> ``long_encoder/h1/node0_kernel``."""
     return variable.path.split("/", 1)[1]
 
 
@@ -48,7 +49,7 @@ def save_pretrained(model, stats, config, output_dir, dtype="float16", source=No
         value = np.asarray(v.numpy())
         if np.abs(value).max(initial=0) >= np.finfo(dtype).max:
             raise ValueError(f"{v.path} does not fit {dtype} (max |w| {np.abs(value).max()})")
-        arrays[_key(v)] = value.astype(dtype)
+        arrays[weight_key(v)] = value.astype(dtype)
     parent = os.path.dirname(os.path.abspath(output_dir))
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".pretrained-", dir=parent)
@@ -73,7 +74,7 @@ def load_weights(model, path):
     file = os.path.join(path, WEIGHTS_FILE)
     with np.load(file) as data:
         stored = {k: data[k] for k in data.files}
-    keys = {_key(v): v for v in model.weights}
+    keys = {weight_key(v): v for v in model.weights}
     missing, unexpected = sorted(set(keys) - set(stored)), sorted(set(stored) - set(keys))
     if missing or unexpected:
         raise ValueError(f"{file} does not match the model: missing {missing[:5]}, "

@@ -171,6 +171,8 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     (["--num_cpu_devices=2"], "only applies to --strategy=mirrored"),
     (["--dataset=h36m"], "--data_dir is required"),
     (["--filters=1,2"], "three positive integers"),
+    (["--init_checkpoint=3"], "--init_checkpoint needs --init_from"),
+    (["--init_from=/nonexistent/run"], "no config.json"),
 ])
 def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
     d = str(tmp_path / "run")
@@ -190,3 +192,39 @@ def test_resume_with_different_settings_is_refused(tmp_path):
                       check=False)
     assert proc.returncode != 0 and "different settings" in proc.stderr
     assert _latest(d).endswith("ckpt-2")
+
+
+def test_warm_start_from_a_run_and_from_a_pretrained_folder(tmp_path, tiny_run):
+    """--init_from starts from the source's weights (one Adam step away) with a fresh optimizer."""
+    source = _weights(_latest(tiny_run))
+    folder = str(tmp_path / "pretrained")
+    run_script(["-m", "cha_tf.pretrained",
+                f"--model_dir={tiny_run}", f"--output_dir={folder}", "--dtype=float32"])
+    for origin in (tiny_run, folder):
+        d = str(tmp_path / ("from_" + os.path.basename(origin)))
+        out = run_script(["train.py", f"--model_dir={d}", "--iterations=1", "--lr=1e-4",
+                          f"--init_from={origin}"] + TINY).stdout
+        assert "warm start from" in out and "finished: complete at step 1" in out
+        record = json.load(open(os.path.join(d, "config.json")))["init_from"]
+        assert record["checkpoint"].endswith(("ckpt-12", "weights.npz"))
+        trained = _weights(_latest(d))
+        key = lambda path: path.split("/", 1)[1]  # noqa: E731
+        diffs = {key(p): np.abs(v - source[q]).max()
+                 for p, v in trained.items() for q in source if key(q) == key(p)}
+        assert len(diffs) == len(source)
+        # Adam's first step moves each weight by at most lr; a fresh start differs by ~0.1.
+        assert max(diffs.values()) <= 1.5e-4 and max(diffs.values()) > 0
+        # Resuming keeps the run's own checkpoint and its record of the warm start.
+        out = run_script(["train.py", f"--model_dir={d}", "--iterations=2", "--lr=1e-4",
+                          f"--init_from={origin}"] + TINY).stdout
+        assert "resumed from" in out and "not used" in out
+        assert json.load(open(os.path.join(d, "config.json")))["init_from"] == record
+
+
+def test_warm_start_refuses_another_architecture(tmp_path, tiny_run):
+    d = str(tmp_path / "run")
+    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=1", f"--init_from={tiny_run}"]
+                      + TINY + ["--filters=4,8,16"], check=False)
+    assert proc.returncode != 0
+    assert "another architecture" in proc.stderr and "filters" in proc.stderr
+    assert not os.path.exists(d)
