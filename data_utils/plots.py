@@ -1,4 +1,4 @@
-"""Pictures of predicted motion (paper Fig. 4 to 6) and error-versus-horizon plots.
+"""Pictures of predicted motion (paper Fig. 4 to 6), error-versus-horizon and training curves.
 
 Drawn with matplotlib from forward kinematics; no Keras here.
 """
@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 
 from data_utils.kinematics import forward_kinematics  # noqa: E402
 
-__all__ = ["plot_strip", "plot_gif", "plot_error_curves"]
+__all__ = ["plot_strip", "plot_gif", "plot_error_curves", "plot_training_curves"]
 
 
 def _bones(skeleton, positions):
@@ -127,5 +127,60 @@ def plot_error_curves(path, curves, title=""):
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_training_curves(path, runs, horizons_ms=(80, 400, 1000), zero_velocity=None, title="",
+                         smooth=10):
+    """Training loss and periodic test error against the training step.
+
+    ``runs`` = {label: (metrics, eval_history)}: the rows of a run's
+    ``metrics.jsonl`` (``step``, ``loss``) and ``eval_history.jsonl`` (``step``,
+    ``horizons_ms``, ``average``); the loss is a moving mean over ``smooth``
+    logged rows. ``zero_velocity``: the baseline's average per horizon (same
+    ``horizons_ms`` as the history), drawn as dotted lines.
+    """
+    if not runs:
+        raise ValueError("plot_training_curves: no runs given")
+    fig, (ax_loss, ax_err) = plt.subplots(1, 2, figsize=(11, 4))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (label, (metrics, history)) in enumerate(runs.items()):
+        color = colors[i % len(colors)]
+        if metrics:
+            steps = np.array([m["step"] for m in metrics])
+            loss = np.array([m["loss"] for m in metrics], dtype=float)
+            n = max(1, min(int(smooth), len(loss)))
+            mean = np.convolve(loss, np.ones(n) / n, mode="valid")
+            ax_loss.plot(steps[n - 1:], mean, color=color, lw=1, label=label)
+        for j, ms in enumerate(horizons_ms):
+            pts = []
+            for h in history:
+                if ms not in h["horizons_ms"]:
+                    raise ValueError(f"plot_training_curves: {label}: the evaluation at step "
+                                     f"{h.get('step')} has no {ms} ms horizon")
+                value = h["average"]["mean"][h["horizons_ms"].index(ms)]
+                if value is not None:
+                    pts.append((h["step"], value))
+            if pts:
+                ax_err.plot(*zip(*pts), color=color, marker="o", ms=3,
+                            ls=("-", "--", "-.", ":")[j % 4], label=f"{label}, {ms} ms")
+    if zero_velocity is not None:
+        reference = next((h for _, hs in runs.values() for h in hs), None)
+        if reference is not None:
+            for j, ms in enumerate(horizons_ms):
+                ax_err.axhline(zero_velocity[reference["horizons_ms"].index(ms)], color="gray",
+                               lw=0.8, ls=":")
+            ax_err.plot([], [], color="gray", ls=":", label="zero-velocity (each horizon)")
+    ax_loss.set_xlabel("training step")
+    ax_loss.set_ylabel(f"D-loss (moving mean of {smooth} logged steps)")
+    ax_err.set_xlabel("training step")
+    ax_err.set_ylabel("average Euler-angle error")
+    for ax in (ax_loss, ax_err):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
     plt.close(fig)
     return path

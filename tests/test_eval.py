@@ -136,3 +136,21 @@ def test_zero_velocity_cmu(cmu_zip, tmp_path):
     assert sorted(r["actions"]) == ["basketball", "jumping", "running", "soccer", "walking", "washwindow"]
     assert sorted(r["skipped"]) == ["basketball_signal", "directing_traffic"]
     assert all(0.1 < e["mean"][0] < 1.0 for e in r["actions"].values())
+
+
+def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path):
+    from data_utils.plots import plot_training_curves
+    metrics = [json.loads(l) for l in open(os.path.join(tiny_run, "metrics.jsonl"))]
+    history = [json.loads(l) for l in open(os.path.join(tiny_run, "eval_history.jsonl"))]
+    assert metrics and history
+    path = str(tmp_path / "curves.png")
+    zv = [1.0] * len(history[0]["horizons_ms"])
+    plot_training_curves(path, {"tiny": (metrics, history)}, zero_velocity=zv, smooth=2)
+    import matplotlib.image
+    image = matplotlib.image.imread(path)
+    assert image.shape[0] > 200 and image.std() > 0.01  # a drawn figure, not a blank canvas
+    with pytest.raises(ValueError, match="no 90 ms horizon"):
+        plot_training_curves(str(tmp_path / "x.png"), {"tiny": (metrics, history)},
+                             horizons_ms=(90,))
+    with pytest.raises(ValueError, match="no runs"):
+        plot_training_curves(str(tmp_path / "y.png"), {})
