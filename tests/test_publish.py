@@ -1,0 +1,38 @@
+"""tools/publish_run.py on a tiny synthetic run (subprocesses)."""
+
+import json
+import os
+
+import pytest
+
+from conftest import run_script
+
+pytestmark = pytest.mark.slow
+
+
+def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_path):
+    out, pre = str(tmp_path / "results"), str(tmp_path / "pretrained")
+    run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={out}",
+                f"--pretrained_dir={pre}", "--checkpoint=6", f"--compare={tiny_run}"])
+    names = set(os.listdir(out))
+    assert {"eval_srnn8.json", "eval_srnn8.md", "eval_srnn8.txt", "eval_256.json", "eval_256.md",
+            "metrics.jsonl", "eval_history.jsonl", "run.json", "training_curves.png",
+            "plots"} <= names
+    record = json.load(open(os.path.join(out, "run.json")))
+    assert record["iterations"] == 6 and record["published_from"].endswith("pretrained")
+    assert "float16" in record["model"] and len(record["average_srnn8"]) == 8
+    assert record["init_from"] is None and record["command"].startswith("train.py")
+    assert os.path.isfile(os.path.join(pre, "weights.npz"))
+
+    # A refused pretrained folder fails before anything is touched.
+    before = open(os.path.join(out, "run.json")).read()
+    proc = run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={out}",
+                       f"--pretrained_dir={pre}"], check=False)
+    assert proc.returncode != 0 and "never overwritten" in proc.stderr
+    assert open(os.path.join(out, "run.json")).read() == before
+
+    # Republishing another checkpoint replaces the folder as a whole.
+    run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={out}"])
+    record = json.load(open(os.path.join(out, "run.json")))
+    assert record["iterations"] == 12 and "float16" not in record["model"]
+    assert sorted(os.listdir(tmp_path)) == ["pretrained", "results"]

@@ -1,0 +1,165 @@
+"""Publish a training run: evaluation under both protocols, curves and a run record.
+
+  python tools/publish_run.py --model_dir=runs/h36m_paper --data_dir=/data/h3.6m.zip \\
+      --output_dir=results/h36m_paper_settings [--checkpoint=N] [--pretrained_dir=pretrained/h36m] \\
+      [--compare=runs/other_run] [--plot_actions=walking]
+
+Writes, into ``--output_dir`` (built in a temporary folder next to it and
+swapped in only when everything succeeded, so a failure leaves the previous
+results untouched):
+
+- ``eval_srnn8.json/.md/.txt`` and ``eval_256.json/.md`` from ``eval.py``;
+- ``plots/``: ``eval.py``'s error-versus-horizon plot and skeleton strips;
+- ``training_curves.png``: loss and the periodic test error against the step
+  (``data_utils.plots.plot_training_curves``), beside the ``--compare`` runs;
+- ``metrics.jsonl``, ``eval_history.jsonl``: the run's own logs;
+- ``run.json``: command, commit(s), warm start, iterations, compute time and
+  the average errors beside zero-velocity.
+
+With ``--pretrained_dir`` the checkpoint is first written as a float16
+pretrained folder (``python -m cha_tf.pretrained``, which refuses an existing
+folder) and the published numbers are those of the shipped weights.
+Only wires flags to ``eval.py``, ``cha_tf.pretrained`` and ``data_utils``.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+from absl import app, flags
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+_MODEL_DIR = flags.DEFINE_string("model_dir", None, "The train.py run directory.")
+_DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder "
+                                "(not needed for synthetic runs).")
+_OUTPUT_DIR = flags.DEFINE_string("output_dir", None, "The results folder to (re)write.")
+_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Step of the run (default: latest).")
+_PRETRAINED_DIR = flags.DEFINE_string(
+    "pretrained_dir", None, "Also write the checkpoint as a pretrained folder here and publish "
+    "the numbers of those (float16) weights.")
+_COMPARE = flags.DEFINE_list("compare", [], "Other run directories drawn in the curves.")
+_PLOT_ACTIONS = flags.DEFINE_string("plot_actions", "walking", "Actions eval.py draws.")
+# Gaps between logged steps longer than this are pauses (stopped sessions), not compute.
+_PAUSE_S = 600
+
+
+def _read_jsonl(path):
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def _run(args):
+    print("+", " ".join(args), flush=True)
+    proc = subprocess.run([sys.executable] + args, cwd=ROOT, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise app.Error(f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return proc.stdout
+
+
+def _compute_seconds(metrics):
+    times = [m["time"] for m in metrics if "time" in m]
+    return sum(b - a for a, b in zip(times, times[1:]) if 0 < b - a < _PAUSE_S)
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    for holder in (_MODEL_DIR, _OUTPUT_DIR):
+        if not holder.value:
+            raise app.UsageError(f"--{holder.name} is required")
+    model_dir = os.path.abspath(_MODEL_DIR.value)
+    if not os.path.isfile(os.path.join(model_dir, "config.json")):
+        raise app.UsageError(f"--model_dir={model_dir} is not a train.py run (no config.json)")
+    for other in _COMPARE.value:
+        if not os.path.isfile(os.path.join(other, "metrics.jsonl")):
+            raise app.UsageError(f"--compare={other} has no metrics.jsonl")
+    if _PRETRAINED_DIR.value and os.path.exists(_PRETRAINED_DIR.value):
+        raise app.UsageError(f"--pretrained_dir={_PRETRAINED_DIR.value} exists; pretrained folders "
+                             "are never overwritten (remove it first)")
+
+    from data_utils.plots import plot_training_curves
+    import tensorflow as tf
+
+    ckpt_dir = os.path.join(model_dir, "checkpoints")
+    step = _CHECKPOINT.value or tf.train.latest_checkpoint(ckpt_dir).rsplit("-", 1)[1]
+    source = model_dir
+    if _PRETRAINED_DIR.value:
+        _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}", f"--checkpoint={step}",
+              f"--output_dir={_PRETRAINED_DIR.value}"])
+        source = os.path.abspath(_PRETRAINED_DIR.value)
+
+    output = os.path.abspath(_OUTPUT_DIR.value)
+    parent = os.path.dirname(output)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".publish-", dir=parent)
+    try:
+        ckpt_flag = [] if source != model_dir else [f"--checkpoint={step}"]
+        for protocol in ("srnn8", "256"):
+            extra = ([f"--plot_dir={tmp}/plots", f"--plot_actions={_PLOT_ACTIONS.value}",
+                      "--plot_windows=0"] if protocol == "srnn8" else [])
+            data = [f"--data_dir={_DATA_DIR.value}"] if _DATA_DIR.value else []
+            text = _run(["eval.py", f"--model_dir={source}", f"--protocol={protocol}"] + data
+                        + [f"--output_json={tmp}/eval_{protocol}.json",
+                           f"--output_md={tmp}/eval_{protocol}.md"] + ckpt_flag + extra)
+            if protocol == "srnn8":
+                with open(os.path.join(tmp, "eval_srnn8.txt"), "w") as f:
+                    f.write(text)
+        for name in ("metrics.jsonl", "eval_history.jsonl"):
+            if os.path.isfile(os.path.join(model_dir, name)):
+                shutil.copy(os.path.join(model_dir, name), os.path.join(tmp, name))
+
+        config = json.load(open(os.path.join(model_dir, "config.json")))
+        metrics = _read_jsonl(os.path.join(model_dir, "metrics.jsonl"))
+        history = _read_jsonl(os.path.join(model_dir, "eval_history.jsonl"))
+        result = json.load(open(os.path.join(tmp, "eval_srnn8.json")))
+        zero_velocity = result["baselines"]["zero_velocity"]["average"]["mean"]
+        record = {
+            "command": " ".join(config["command"]),
+            "git_commit_of_last_start": config.get("git_commit"),
+            "git_dirty": config.get("git_dirty"),
+            "init_from": config.get("init_from"),
+            "checkpoint": os.path.join(os.path.relpath(ckpt_dir, ROOT), f"ckpt-{step}"),
+            "iterations": int(step),
+            "compute_seconds": round(_compute_seconds(metrics)),
+            "compute_seconds_note": f"sum of the gaps between logged steps under {_PAUSE_S} s "
+                                    "(pauses between sessions left out)",
+            "published_from": os.path.relpath(source, ROOT),
+            "model": result["model"],
+            "average_srnn8": result["average"]["mean"],
+            "average_srnn8_zero_velocity": zero_velocity,
+            "average_256": json.load(open(os.path.join(tmp, "eval_256.json")))["average"]["mean"],
+        }
+        with open(os.path.join(tmp, "run.json"), "w") as f:
+            json.dump(record, f, indent=1)
+        runs = {os.path.basename(model_dir): (metrics, history)}
+        for other in _COMPARE.value:
+            runs[os.path.basename(os.path.normpath(other))] = (
+                _read_jsonl(os.path.join(other, "metrics.jsonl")),
+                _read_jsonl(os.path.join(other, "eval_history.jsonl")))
+        plot_training_curves(os.path.join(tmp, "training_curves.png"), runs,
+                             zero_velocity=zero_velocity,
+                             title=f"{config['flags'].get('dataset')}: {', '.join(runs)}")
+        backup = None
+        if os.path.exists(output):
+            backup = output + ".previous"
+            shutil.rmtree(backup, ignore_errors=True)
+            os.rename(output, backup)
+        os.rename(tmp, output)
+        if backup:
+            shutil.rmtree(backup)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    print(json.dumps(record, indent=1))
+    print(f"wrote {output}")
+
+
+if __name__ == "__main__":
+    app.run(main)
