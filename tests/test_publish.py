@@ -36,3 +36,22 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     record = json.load(open(os.path.join(out, "run.json")))
     assert record["iterations"] == 12 and "float16" not in record["model"]
     assert sorted(os.listdir(tmp_path)) == ["pretrained", "results"]
+
+
+def test_warm_started_runs_are_drawn_from_their_source_step(tmp_path):
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "tools"))
+    import publish_run
+    run = tmp_path / "ft"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(
+        {"init_from": {"checkpoint": "/x/runs/a/checkpoints/ckpt-700"}}))
+    (run / "metrics.jsonl").write_text('{"step": 10, "loss": 1.0}\n')
+    (run / "eval_history.jsonl").write_text('{"step": 150, "horizons_ms": [80], '
+                                            '"average": {"mean": [0.4]}}\n')
+    label, metrics, history = publish_run._shifted(str(run))
+    assert label == "ft (warm start at step 700)"
+    assert metrics[0]["step"] == 710 and history[0]["step"] == 850
+    (run / "config.json").write_text(json.dumps({"init_from": None}))
+    label, metrics, _ = publish_run._shifted(str(run))
+    assert label == "ft" and metrics[0]["step"] == 10

@@ -63,6 +63,23 @@ def _run(args):
     return proc.stdout
 
 
+def _shifted(run_dir):
+    """``(label, metrics, history)`` of a run, its steps counted on from a warm start's source
+    checkpoint (``ckpt-N`` of another run), so warm-started runs line up with their source."""
+    metrics = _read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
+    history = _read_jsonl(os.path.join(run_dir, "eval_history.jsonl"))
+    label = os.path.basename(os.path.normpath(run_dir))
+    config = json.load(open(os.path.join(run_dir, "config.json")))
+    source = (config.get("init_from") or {}).get("checkpoint") or ""
+    tail = os.path.basename(source)
+    if tail.startswith("ckpt-") and tail[5:].isdigit():
+        offset = int(tail[5:])
+        metrics = [dict(m, step=m["step"] + offset) for m in metrics]
+        history = [dict(h, step=h["step"] + offset) for h in history]
+        label += f" (warm start at step {offset})"
+    return label, metrics, history
+
+
 def _compute_seconds(metrics):
     times = [m["time"] for m in metrics if "time" in m]
     return sum(b - a for a, b in zip(times, times[1:]) if 0 < b - a < _PAUSE_S)
@@ -78,8 +95,9 @@ def main(argv):
     if not os.path.isfile(os.path.join(model_dir, "config.json")):
         raise app.UsageError(f"--model_dir={model_dir} is not a train.py run (no config.json)")
     for other in _COMPARE.value:
-        if not os.path.isfile(os.path.join(other, "metrics.jsonl")):
-            raise app.UsageError(f"--compare={other} has no metrics.jsonl")
+        if not all(os.path.isfile(os.path.join(other, n)) for n in ("metrics.jsonl", "config.json")):
+            raise app.UsageError(f"--compare={other} is not a train.py run (metrics.jsonl, "
+                                 "config.json)")
     if _PRETRAINED_DIR.value and os.path.exists(_PRETRAINED_DIR.value):
         raise app.UsageError(f"--pretrained_dir={_PRETRAINED_DIR.value} exists; pretrained folders "
                              "are never overwritten (remove it first)")
@@ -138,11 +156,10 @@ def main(argv):
         }
         with open(os.path.join(tmp, "run.json"), "w") as f:
             json.dump(record, f, indent=1)
-        runs = {os.path.basename(model_dir): (metrics, history)}
-        for other in _COMPARE.value:
-            runs[os.path.basename(os.path.normpath(other))] = (
-                _read_jsonl(os.path.join(other, "metrics.jsonl")),
-                _read_jsonl(os.path.join(other, "eval_history.jsonl")))
+        runs = {}
+        for run in [model_dir] + list(_COMPARE.value):
+            label, run_metrics, run_history = _shifted(run)
+            runs[label] = (run_metrics, run_history)
         plot_training_curves(os.path.join(tmp, "training_curves.png"), runs,
                              zero_velocity=zero_velocity,
                              title=f"{config['flags'].get('dataset')}: {', '.join(runs)}")
