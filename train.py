@@ -232,12 +232,22 @@ def main(argv):
         if not os.path.isfile(stats_path):
             dataset.stats.save(stats_path)
         commit, dirty = run_config.git_commit()
+        written = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        # Every start of the run, with the commit it ran (a resumed run may span several).
+        starts = []
+        if os.path.isfile(config_path):
+            starts = previous.get("starts") or [
+                {"from_step": None, "git_commit": previous.get("git_commit"),
+                 "git_dirty": previous.get("git_dirty"), "written": previous.get("written")}]
+        latest = trainer.manager.latest_checkpoint
+        starts.append({"from_step": int(latest.rsplit("-", 1)[1]) if latest else 0,
+                       "git_commit": commit, "git_dirty": dirty, "written": written})
         run_config.write_json_atomic(config_path, {
             "flags": flag_values, "command": sys.argv, "model": trainer.model.get_config(),
             "package_version": cha_tf.__version__, "git_commit": commit, "git_dirty": dirty,
             "tensorflow": tf.__version__, "keras": keras.__version__,
             "train_files": dataset.train_names, "missing_files": dataset.missing_files,
-            "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "init_from": init_record,
+            "written": written, "init_from": init_record, "starts": starts,
             "replicas": strategy.num_replicas_in_sync})
     if init_weights is not None:
         print(f"warm start from {init_record['checkpoint']} (fresh optimizer, step 0)", flush=True)

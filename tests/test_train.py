@@ -218,7 +218,9 @@ def test_warm_start_from_a_run_and_from_a_pretrained_folder(tmp_path, tiny_run):
         out = run_script(["train.py", f"--model_dir={d}", "--iterations=2", "--lr=1e-4",
                           f"--init_from={origin}"] + TINY).stdout
         assert "resumed from" in out and "not used" in out
-        assert json.load(open(os.path.join(d, "config.json")))["init_from"] == record
+        config = json.load(open(os.path.join(d, "config.json")))
+        assert config["init_from"] == record
+        assert [s["from_step"] for s in config["starts"]] == [0, 1]
 
 
 def test_warm_start_refuses_another_architecture(tmp_path, tiny_run):

@@ -142,6 +142,7 @@ def main(argv):
             "command": " ".join(config["command"]),
             "git_commit_of_last_start": config.get("git_commit"),
             "git_dirty": config.get("git_dirty"),
+            "starts": config.get("starts"),
             "init_from": config.get("init_from"),
             "checkpoint": os.path.join(os.path.relpath(ckpt_dir, ROOT), f"ckpt-{step}"),
             "iterations": int(step),
