@@ -61,7 +61,8 @@ _INTER_OP_THREADS = flags.DEFINE_integer(
 _INIT_FROM = flags.DEFINE_string(
     "init_from", None, "Warm start: a train.py run directory or a pretrained folder whose model "
     "weights (and normalisation statistics) start this run; Adam's state and the step start "
-    "fresh. Used only while --model_dir has no checkpoint; architecture flags must match.")
+    "fresh (the window sampler too: pass another --seed to draw other windows than the source's "
+    "first steps). Used only while --model_dir has no checkpoint; architecture flags must match.")
 _INIT_CHECKPOINT = flags.DEFINE_string(
     "init_checkpoint", None, "Step (or checkpoint path) of the --init_from run to start from "
     "(default: its latest).")
@@ -139,7 +140,10 @@ def _initial_weights(model_kwargs, model_dir):
               flush=True)
         return None, None
     source_dir = _INIT_FROM.value
-    source, _, source_config, path = run_config.load_run(source_dir, _INIT_CHECKPOINT.value)
+    try:
+        source, _, source_config, path = run_config.load_run(source_dir, _INIT_CHECKPOINT.value)
+    except (FileNotFoundError, ValueError, tf.errors.OpError) as e:
+        raise app.UsageError(f"--init_from={source_dir}: {e}") from None
     wanted = json.loads(json.dumps(CHA(**model_kwargs).get_config()))
     have = json.loads(json.dumps(source.get_config()))
     differ = [f"{k}: {have.get(k)} there, {wanted.get(k)} here" for k in _ARCHITECTURE

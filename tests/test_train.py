@@ -230,3 +230,7 @@ def test_warm_start_refuses_another_architecture(tmp_path, tiny_run):
     assert proc.returncode != 0
     assert "another architecture" in proc.stderr and "filters" in proc.stderr
     assert not os.path.exists(d)
+    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=1", f"--init_from={tiny_run}",
+                       "--init_checkpoint=5"] + TINY, check=False)
+    assert proc.returncode != 0 and "available steps: [6, 12]" in proc.stderr
+    assert "Traceback" not in proc.stderr and not os.path.exists(d)
