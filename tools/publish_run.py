@@ -106,7 +106,15 @@ def main(argv):
     import tensorflow as tf
 
     ckpt_dir = os.path.join(model_dir, "checkpoints")
-    step = _CHECKPOINT.value or tf.train.latest_checkpoint(ckpt_dir).rsplit("-", 1)[1]
+    if _CHECKPOINT.value:
+        if not _CHECKPOINT.value.isdigit():
+            raise app.UsageError(f"--checkpoint={_CHECKPOINT.value} must be a step number")
+        step = _CHECKPOINT.value
+    else:
+        latest = tf.train.latest_checkpoint(ckpt_dir)
+        if latest is None:
+            raise app.UsageError(f"--model_dir={model_dir} has no checkpoint in {ckpt_dir}")
+        step = latest.rsplit("-", 1)[1]
     source = model_dir
     if _PRETRAINED_DIR.value:
         _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}", f"--checkpoint={step}",
