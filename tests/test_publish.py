@@ -22,7 +22,9 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     assert record["iterations"] == 6 and record["published_from"].endswith("pretrained")
     assert "float16" in record["model"] and len(record["average_srnn8"]) == 8
     assert record["init_from"] is None and record["command"].startswith("train.py")
-    assert os.path.isfile(os.path.join(pre, "weights.npz"))
+    assert {"weights.npz", "eval_srnn8.json", "eval_srnn8.md"} <= set(os.listdir(pre))
+    assert (json.load(open(os.path.join(pre, "eval_srnn8.json")))["average"]
+            == json.load(open(os.path.join(out, "eval_srnn8.json")))["average"])
 
     # A refused pretrained folder fails before anything is touched.
     before = open(os.path.join(out, "run.json")).read()

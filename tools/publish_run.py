@@ -18,7 +18,8 @@ results untouched):
 
 With ``--pretrained_dir`` the checkpoint is first written as a float16
 pretrained folder (``python -m cha_tf.pretrained``, which refuses an existing
-folder) and the published numbers are those of the shipped weights.
+folder), the published numbers are those of the shipped weights, and the
+folder gets its ``eval_srnn8.json/.md``.
 Only wires flags to ``eval.py``, ``cha_tf.pretrained`` and ``data_utils``.
 """
 
@@ -177,6 +178,10 @@ def main(argv):
             backup = output + ".previous"
             shutil.rmtree(backup, ignore_errors=True)
             os.rename(output, backup)
+        if _PRETRAINED_DIR.value:
+            # The folder's own record of what its weights give (tests/test_pretrained.py).
+            for name in ("eval_srnn8.json", "eval_srnn8.md"):
+                shutil.copy(os.path.join(tmp, name), os.path.join(source, name))
         os.rename(tmp, output)
         if backup:
             shutil.rmtree(backup)
