@@ -57,3 +57,28 @@ def test_warm_started_runs_are_drawn_from_their_source_step(tmp_path):
     (run / "config.json").write_text(json.dumps({"init_from": None}))
     label, metrics, _ = publish_run._shifted(str(run))
     assert label == "ft" and metrics[0]["step"] == 10
+
+
+def test_failed_publish_removes_the_pretrained_folder_it_made(tiny_run, tmp_path, monkeypatch):
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "tools"))
+    import publish_run
+    from absl import app, flags
+    out, pre = str(tmp_path / "results"), str(tmp_path / "pretrained")
+    real_run = publish_run._run
+
+    def failing_eval(args):
+        if args[0] == "eval.py":
+            raise app.Error("eval.py failed (simulated)")
+        return real_run(args)
+
+    monkeypatch.setattr(publish_run, "_run", failing_eval)
+    flags.FLAGS(["publish_run", f"--model_dir={tiny_run}", f"--output_dir={out}",
+                 f"--pretrained_dir={pre}"])
+    try:
+        with pytest.raises(app.Error, match="simulated"):
+            publish_run.main(["publish_run"])
+    finally:
+        flags.FLAGS.unparse_flags()
+    assert not os.path.exists(pre) and not os.path.exists(out)
+    assert [n for n in os.listdir(tmp_path) if n.startswith(".publish-")] == []

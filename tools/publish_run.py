@@ -116,11 +116,11 @@ def main(argv):
         if latest is None:
             raise app.UsageError(f"--model_dir={model_dir} has no checkpoint in {ckpt_dir}")
         step = latest.rsplit("-", 1)[1]
-    source = model_dir
+    source, created = model_dir, None
     if _PRETRAINED_DIR.value:
         _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}", f"--checkpoint={step}",
               f"--output_dir={_PRETRAINED_DIR.value}"])
-        source = os.path.abspath(_PRETRAINED_DIR.value)
+        source = created = os.path.abspath(_PRETRAINED_DIR.value)
 
     output = os.path.abspath(_OUTPUT_DIR.value)
     parent = os.path.dirname(output)
@@ -143,8 +143,8 @@ def main(argv):
                 shutil.copy(os.path.join(model_dir, name), os.path.join(tmp, name))
 
         config = json.load(open(os.path.join(model_dir, "config.json")))
-        metrics = _read_jsonl(os.path.join(model_dir, "metrics.jsonl"))
-        history = _read_jsonl(os.path.join(model_dir, "eval_history.jsonl"))
+        metrics = [m for m in _read_jsonl(os.path.join(model_dir, "metrics.jsonl"))
+                   if m["step"] <= int(step)]
         result = json.load(open(os.path.join(tmp, "eval_srnn8.json")))
         zero_velocity = result["baselines"]["zero_velocity"]["average"]["mean"]
         record = {
@@ -187,6 +187,8 @@ def main(argv):
             shutil.rmtree(backup)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        if created:  # made by this call; a retry must be able to make it again
+            shutil.rmtree(created, ignore_errors=True)
         raise
     print(json.dumps(record, indent=1))
     print(f"wrote {output}")
