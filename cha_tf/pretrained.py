@@ -19,7 +19,8 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights", "weight_key"]
+__all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights", "assign_weights",
+           "weight_key"]
 
 WEIGHTS_FILE = "weights.npz"
 
@@ -69,20 +70,28 @@ def save_pretrained(model, stats, config, output_dir, dtype="float16", source=No
     return output_dir
 
 
+def assign_weights(model, arrays, source):
+    """Assign ``{weight_key: array}`` to a built ``model``; every key and shape is
+    checked before any weight changes. ``source`` names the arrays in errors."""
+    keys = {weight_key(v): v for v in model.weights}
+    missing, unexpected = sorted(set(keys) - set(arrays)), sorted(set(arrays) - set(keys))
+    if missing or unexpected:
+        raise ValueError(f"{source} does not match the model: missing {missing[:5]}, "
+                         f"unexpected {unexpected[:5]}")
+    for k, v in keys.items():
+        if tuple(np.shape(arrays[k])) != tuple(v.shape):
+            raise ValueError(f"{source}: {k} has shape {np.shape(arrays[k])}, the model "
+                             f"{tuple(v.shape)}")
+    for k, v in keys.items():
+        v.assign(np.asarray(arrays[k]).astype(v.dtype))
+
+
 def load_weights(model, path):
     """Assign a pretrained folder's weights to a built ``model`` (float32)."""
     file = os.path.join(path, WEIGHTS_FILE)
     with np.load(file) as data:
         stored = {k: data[k] for k in data.files}
-    keys = {weight_key(v): v for v in model.weights}
-    missing, unexpected = sorted(set(keys) - set(stored)), sorted(set(stored) - set(keys))
-    if missing or unexpected:
-        raise ValueError(f"{file} does not match the model: missing {missing[:5]}, "
-                         f"unexpected {unexpected[:5]}")
-    for k, v in keys.items():
-        if tuple(stored[k].shape) != tuple(v.shape):
-            raise ValueError(f"{file}: {k} has shape {stored[k].shape}, the model {tuple(v.shape)}")
-        v.assign(stored[k].astype(v.dtype))
+    assign_weights(model, stored, file)
 
 
 def main(argv):

@@ -23,7 +23,7 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from cha_tf.pretrained import weight_key
+from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest",
@@ -135,9 +135,10 @@ class Trainer:
       max_to_keep: checkpoints kept.
       jit_compile: compile the step with XLA.
       init_weights: optional ``{weight key: array}`` (keys as
-        ``weight_key``) that start a run whose ``model_dir`` has no checkpoint
-        yet: a warm start from another run's or a pretrained folder's weights,
-        with a fresh optimizer and step 0. Ignored once the run has a checkpoint.
+        ``cha_tf.pretrained.weight_key``) that start a run whose ``model_dir``
+        has no checkpoint yet: a warm start from another run's or a pretrained
+        folder's weights, with a fresh optimizer and step 0. Ignored once the
+        run has a checkpoint.
     """
 
     def __init__(self, model_fn, sampler, model_dir, observed_frames=50, learning_rate=5e-5,
@@ -266,24 +267,8 @@ class Trainer:
             raise RuntimeError(
                 f"no readable checkpoint in {self.manager.directory}; move it away to start over")
         elif self.init_weights is not None:
-            self.initialize_from(self.init_weights)
+            assign_weights(self.model, self.init_weights, "the initial weights")
         return path
-
-    def initialize_from(self, weights):
-        """Assign ``{weight_key: array}`` to the model (a warm start); all or nothing."""
-        own = {weight_key(w): w for w in self.model.weights}
-        missing, unexpected = sorted(set(own) - set(weights)), sorted(set(weights) - set(own))
-        wrong = [f"{k} {tuple(np.shape(weights[k]))} vs {tuple(own[k].shape)}"
-                 for k in sorted(set(own) & set(weights))
-                 if tuple(np.shape(weights[k])) != tuple(own[k].shape)]
-        if missing or unexpected or wrong:
-            raise ValueError(
-                "the initial weights do not fit this model: "
-                + "; ".join(f"{name} {items[:4]}" for name, items in (
-                    ("missing", missing), ("unexpected", unexpected), ("shapes", wrong))
-                    if items))
-        for k, w in own.items():
-            w.assign(np.asarray(weights[k], dtype=w.dtype))
 
     def save(self):
         path = self.manager.save(checkpoint_number=int(self.step.numpy()))
