@@ -66,7 +66,7 @@ def main(argv):
     stats, predictor, model_name, dataset_name = None, None, None, _DATASET.value
     if _MODEL_DIR.value or _SAVED_MODEL.value:
         from cha_tf.training import set_threads
-        set_threads()  # before any TensorFlow work: 1 inter-op thread on small CPUs
+        set_threads(workload="inference")  # before any TensorFlow work
     if _MODEL_DIR.value:
         from cha_tf import run_config
         from cha_tf.predictors import keras_predictor

@@ -54,10 +54,12 @@ _PRECISION = flags.DEFINE_enum(
     "float32, or mixed_bfloat16: encoders and decoder compute in bfloat16 (AMX/AVX512-BF16 "
     "CPUs, recent GPUs), variables and the rollout's residual sums stay float32.")
 _JIT = flags.DEFINE_bool("jit_compile", False, "Compile the training step with XLA.")
-_THREADS = flags.DEFINE_integer("threads", 0, "Intra-op threads (0: TensorFlow's default).")
+_THREADS = flags.DEFINE_integer(
+    "threads", 0, "Intra-op threads (0: automatic: 1 on machines with at most 4 cores, "
+    "TensorFlow's default otherwise; see cha_tf.training.resolve_threads).")
 _INTER_OP_THREADS = flags.DEFINE_integer(
-    "inter_op_threads", -1, "Ops run concurrently (0: TensorFlow's default; -1: 1 on machines "
-    "with at most 4 cores, TensorFlow's default otherwise).")
+    "inter_op_threads", -1, "Ops run concurrently (-1: automatic: one per core on machines with "
+    "at most 4 cores, TensorFlow's default otherwise; 0: TensorFlow's default).")
 _INIT_FROM = flags.DEFINE_string(
     "init_from", None, "Warm start: a train.py run directory or a pretrained folder whose model "
     "weights (and normalisation statistics) start this run; Adam's state and the step start "
@@ -106,6 +108,11 @@ def _validate():
         errors.append("TF_CONFIG is set but --strategy is not multi_worker")
     if _DATA_DIR.value and not os.path.exists(_DATA_DIR.value):
         errors.append(f"--data_dir={_DATA_DIR.value} does not exist")
+    if _THREADS.value < 0:
+        errors.append(f"--threads={_THREADS.value} must be >= 0 (0: automatic)")
+    if _INTER_OP_THREADS.value < -1:
+        errors.append(f"--inter_op_threads={_INTER_OP_THREADS.value} must be >= -1 "
+                      "(-1: automatic, 0: TensorFlow's default)")
     if _INIT_CHECKPOINT.value and not _INIT_FROM.value:
         errors.append("--init_checkpoint needs --init_from")
     if _INIT_FROM.value and not os.path.isfile(os.path.join(_INIT_FROM.value, "config.json")):
@@ -174,7 +181,7 @@ def main(argv):
 
     split_cpu_devices(_NUM_CPU_DEVICES.value)
     from cha_tf.training import set_threads
-    set_threads(_THREADS.value, _INTER_OP_THREADS.value)
+    set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload="training")
     keras.utils.set_random_seed(_SEED.value)
     if _DETERMINISTIC.value:
         tf.config.experimental.enable_op_determinism()

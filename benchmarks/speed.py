@@ -2,12 +2,15 @@
 
   python benchmarks/speed.py --output_json=speed.json [--train_steps=10] [--skip_cem]
       [--only=matmul,train,latency,memory] [--precisions=float32,mixed_bfloat16]
+      [--batches=16,64] [--threads=N] [--inter_op_threads=N] [--thread_settings=0:1,1:2]
 
 Everything is measured in one run on the same machine, so the ratios printed are
 comparable even when the machine is shared; absolute figures are not. The
 training FLOP/s use the exact multiply-adds of the Keras model
 (``cha_tf.complexity.forecast_macs``; 2 FLOPs each, training = 3x the forward
-pass) and are compared with the dense matmul rate of the same precision.
+pass) and are compared with the dense matmul rate of the same precision. The
+batch-1 latency comes with its memory floor: the weights one forecast reads
+(``cha_tf.complexity.forecast_weight_reads``) over the measured read bandwidth.
 """
 
 import json
@@ -31,10 +34,19 @@ _SKIP_CEM = flags.DEFINE_bool("skip_cem", False, "Skip the (slow, 177 M-paramete
 _ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, latency, memory.")
 _PRECISIONS = flags.DEFINE_list("precisions", ["float32", "mixed_bfloat16"],
                                 "CHA precisions to time (training and latency).")
-_THREADS = flags.DEFINE_integer("threads", 0, "Intra-op threads (0: TensorFlow's default).")
+_BATCHES = flags.DEFINE_list("batches", ["16", "64"], "CHA training batch sizes to time.")
+_THREADS = flags.DEFINE_integer("threads", 0, "Intra-op threads (0: automatic, as train.py; "
+                                "with --only=latency, as eval.py).")
 _INTER_OP_THREADS = flags.DEFINE_integer(
-    "inter_op_threads", -1, "Inter-op threads (0: TensorFlow's default; -1: train.py's default, "
-    "1 on machines with at most 4 cores).")
+    "inter_op_threads", -1, "Inter-op threads (-1: automatic, as --threads; 0: TensorFlow's "
+    "default).")
+_THREAD_SETTINGS = flags.DEFINE_list(
+    "thread_settings", [],
+    "Compare thread settings, each 'INTRA:INTER' (as --threads:--inter_op_threads), e.g. "
+    "'0:1,1:2': the training and latency figures of each come from a child process of its "
+    "own (thread pools are fixed per process), run one after the other; the matmul rate is "
+    "measured here with all cores before and after them, and every FLOP fraction is "
+    "relative to the better of the two.")
 
 
 def _median_time(fn, runs, warmup=2):
@@ -58,6 +70,19 @@ def matmul_rates(n=2048, runs=10):
         t = _median_time(lambda: f(a).numpy(), runs)
         out[dtype] = 2 * n ** 3 / t
     return out
+
+
+def read_bandwidth(megabytes=32, runs=20):
+    """Bytes per second TensorFlow reads when it sums a ``megabytes`` float32 tensor.
+
+    32 MB is about what one batch-1 rollout step reads (the short encoder's and
+    the decoder's weights), so this is the rate at which a forecast can stream
+    its weights, cache-resident or not, with this process's thread pools.
+    """
+    import tensorflow as tf
+    x = tf.ones((megabytes * 2 ** 20 // 4,), tf.float32)
+    f = tf.function(lambda v: tf.reduce_sum(v))
+    return megabytes * 2 ** 20 / _median_time(lambda: f(x).numpy(), runs)
 
 
 def train_throughput(encoder_type, batch, steps, precision="float32"):
@@ -105,7 +130,13 @@ def latency(runs, precisions):
     raw1 = np.zeros((1, 50, 99), "float32")
     raw1[..., list(H36M.used_dims)] = x1
     raw64 = np.repeat(raw1, 64, axis=0)
-    out = {}
+    from cha_tf.complexity import forecast_weight_reads
+    reads = forecast_weight_reads("h36m")
+    bandwidth = read_bandwidth()
+    out = {"read_bandwidth_gb_per_s": bandwidth / 1e9,
+           "forecast_weight_mb_fp32": 4 * reads / 1e6,
+           "memory_floor_b1_fp32_ms": 1e3 * 4 * reads / bandwidth,
+           "memory_floor_b1_bf16_ms": 1e3 * 2 * reads / bandwidth}
     for reuse in (False, True):
         model = CHA(reuse_convolutions=reuse)
         model.build((None, 50, 54))
@@ -166,14 +197,74 @@ def training_run_memory(iterations=20):
             "train_py_wall_s": wall}
 
 
+def parse_thread_settings(values):
+    """``['0:1', '1:2']`` -> ``[(0, 1), (1, 2)]``; a clear error for anything else."""
+    settings = []
+    for value in values:
+        parts = value.split(":")
+        try:
+            intra, inter = (int(p) for p in parts)
+        except ValueError:
+            raise app.UsageError(f"--thread_settings: {value!r} is not INTRA:INTER "
+                                 "(two integers, e.g. 1:2)") from None
+        if intra < 0 or inter < -1:
+            raise app.UsageError(f"--thread_settings: {value!r}: INTRA must be >= 0 and "
+                                 "INTER >= -1")
+        settings.append((intra, inter))
+    return settings
+
+
+def compare_thread_settings(settings, only):
+    """Run the training / latency figures once per thread setting, each in its own process."""
+    rows = []
+    for intra, inter in settings:
+        with tempfile.TemporaryDirectory() as d:
+            out = os.path.join(d, "child.json")
+            cmd = [sys.executable, os.path.abspath(__file__), f"--output_json={out}",
+                   f"--only={','.join(sorted(only & {'train', 'latency'}))}",
+                   f"--threads={intra}", f"--inter_op_threads={inter}",
+                   f"--train_steps={_TRAIN_STEPS.value}", f"--latency_runs={_LATENCY_RUNS.value}",
+                   f"--precisions={','.join(_PRECISIONS.value)}",
+                   f"--batches={','.join(_BATCHES.value)}", "--skip_cem"]
+            print(f"-- threads {intra}:{inter}", flush=True)
+            proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            if proc.returncode:
+                raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}")
+            with open(out) as f:
+                child = json.load(f)
+        row = {"threads": child["flags"]["threads"],
+               "inter_op_threads": child["flags"]["inter_op_threads"]}
+        for key in ("train_samples_per_s", "latency"):
+            if key in child:
+                row[key] = child[key]
+        print(f"   done: {json.dumps(row)}", flush=True)
+        rows.append(row)
+    return rows
+
+
+def add_fractions(train, matmul, infix="_of_"):
+    """CHA's training FLOP/s as fractions of the matmul rates, per precision and batch."""
+    per_sample = train.get("cha_train_flops_per_sample")
+    for key, dtype in (("cha", "float32"), ("cha_bf16", "bfloat16")):
+        for batch in map(int, _BATCHES.value):
+            if f"{key}_b{batch}" in train and per_sample:
+                train[f"{key}_b{batch}_fraction{infix}{dtype}_matmul"] = (
+                    train[f"{key}_b{batch}"] * per_sample / matmul[dtype])
+
+
 def main(argv):
     del argv
+    settings = parse_thread_settings(_THREAD_SETTINGS.value)
+    if settings:
+        return main_thread_settings(settings)
     import tensorflow as tf
 
     from cha_tf.complexity import forecast_macs
     from cha_tf.training import set_threads
-    intra_op, inter_op = set_threads(_THREADS.value, _INTER_OP_THREADS.value)
     only = set(_ONLY.value) or {"matmul", "train", "latency", "memory"}
+    # Automatic threads follow the training setting when training is timed.
+    workload = "training" if "train" in only else "inference"
+    intra_op, inter_op = set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload)
     result = {"machine": {"cpus": os.cpu_count(), "tensorflow": tf.__version__},
               "flags": {"train_steps": _TRAIN_STEPS.value, "precisions": _PRECISIONS.value,
                         "threads": intra_op, "inter_op_threads": inter_op}}
@@ -186,26 +277,26 @@ def main(argv):
         train = {}
         for precision in _PRECISIONS.value:
             tag = "" if precision == "float32" else "_bf16"
-            for batch, n in ((16, steps), (64, max(2, steps // 2))):
+            for batch in map(int, _BATCHES.value):
+                n = steps if batch <= 16 else max(2, steps // 2)
                 train[f"cha{tag}_b{batch}"] = train_throughput("chm", batch, n, precision)
                 print(f"cha{tag}_b{batch}: {train[f'cha{tag}_b{batch}']:.2f} samples/s",
                       flush=True)
         if not _SKIP_CEM.value:
+            if "cha_b16" not in train:
+                raise app.UsageError("the CHA/CEM ratio needs float32 in --precisions and 16 in "
+                                     "--batches (or pass --skip_cem)")
             train["cem_b16"] = train_throughput("cem", 16, max(2, steps // 2))
             print(f"cem_b16: {train['cem_b16']:.2f} samples/s", flush=True)
             train["cha_over_cem_b16"] = train["cha_b16"] / train["cem_b16"]
-        if "cha_bf16_b16" in train and "cha_b16" in train:
-            train["bf16_over_fp32_b16"] = train["cha_bf16_b16"] / train["cha_b16"]
-            train["bf16_over_fp32_b64"] = train["cha_bf16_b64"] / train["cha_b64"]
+        for batch in map(int, _BATCHES.value):
+            if f"cha_bf16_b{batch}" in train and f"cha_b{batch}" in train:
+                train[f"bf16_over_fp32_b{batch}"] = (train[f"cha_bf16_b{batch}"]
+                                                     / train[f"cha_b{batch}"])
         flops_per_sample = 3 * 2 * forecast_macs("h36m")
         train["cha_train_flops_per_sample"] = flops_per_sample
         if "matmul_flops" in result:
-            for key, dtype in (("cha", "float32"), ("cha_bf16", "bfloat16")):
-                for batch in (16, 64):
-                    if f"{key}_b{batch}" in train:
-                        train[f"{key}_b{batch}_fraction_of_{dtype}_matmul"] = (
-                            train[f"{key}_b{batch}"] * flops_per_sample
-                            / result["matmul_flops"][dtype])
+            add_fractions(train, result["matmul_flops"])
         result["train_samples_per_s"] = train
         for k, v in train.items():
             print(f"{k}: {v:.3g}", flush=True)
@@ -217,6 +308,45 @@ def main(argv):
         result["memory"] = training_run_memory()
         print(f"train.py peak RSS {result['memory']['train_py_peak_rss_mb']:.0f} MB", flush=True)
     result["benchmark_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if _OUTPUT_JSON.value:
+        with open(_OUTPUT_JSON.value, "w") as f:
+            json.dump(result, f, indent=1)
+        print(f"wrote {_OUTPUT_JSON.value}")
+    return 0
+
+
+def main_thread_settings(settings):
+    import tensorflow as tf
+    only = set(_ONLY.value) or {"matmul", "train", "latency"}
+    if only - {"matmul", "train", "latency"}:
+        raise app.UsageError("--thread_settings compares matmul, train and latency only, "
+                             f"got --only={','.join(sorted(only))}")
+    # This process keeps TensorFlow's default pools: the matmul rate of all cores.
+    result = {"machine": {"cpus": os.cpu_count(), "tensorflow": tf.__version__},
+              "flags": {"train_steps": _TRAIN_STEPS.value, "precisions": _PRECISIONS.value,
+                        "batches": _BATCHES.value, "thread_settings": _THREAD_SETTINGS.value},
+              "matmul_flops_before": matmul_rates()}
+    print(f"matmul, all cores: fp32 {result['matmul_flops_before']['float32'] / 1e9:.1f} "
+          f"GFLOP/s, bf16 {result['matmul_flops_before']['bfloat16'] / 1e9:.1f} GFLOP/s",
+          flush=True)
+    rows = compare_thread_settings(settings, only)
+    # A shared VM's rate drifts over minutes: the machine's rate is the better
+    # of the two measurements around the children, so no fraction flatters.
+    result["matmul_flops_after"] = matmul_rates()
+    result["matmul_flops"] = {k: max(result["matmul_flops_before"][k],
+                                     result["matmul_flops_after"][k])
+                              for k in result["matmul_flops_before"]}
+    print(f"matmul, all cores, after: fp32 {result['matmul_flops_after']['float32'] / 1e9:.1f} "
+          f"GFLOP/s, bf16 {result['matmul_flops_after']['bfloat16'] / 1e9:.1f} GFLOP/s",
+          flush=True)
+    for row in rows:
+        add_fractions(row.get("train_samples_per_s", {}), result["matmul_flops"],
+                      "_of_all_core_")
+        line = "  ".join(f"{k} {v:.3g}" for k, v in {**row.get("train_samples_per_s", {}),
+                                                       **row.get("latency", {})}.items()
+                         if k != "cha_train_flops_per_sample")
+        print(f"threads {row['threads']}:{row['inter_op_threads']}: {line}", flush=True)
+    result["thread_settings"] = rows
     if _OUTPUT_JSON.value:
         with open(_OUTPUT_JSON.value, "w") as f:
             json.dump(result, f, indent=1)

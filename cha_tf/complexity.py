@@ -17,7 +17,8 @@ import json
 
 from cha_tf.skeleton import build_hierarchy, get_skeleton
 
-__all__ = ["chm_layers", "cem_layers", "forecast_macs", "report", "PAPER"]
+__all__ = ["chm_layers", "cem_layers", "forecast_macs", "forecast_weight_reads", "report",
+           "PAPER"]
 
 PAPER = {"cem_mult_adds": 1240e6, "chm_mult_adds": 302e6, "compute_ratio": 4.1,
          "cem_params": 177e6, "chm_params": 11e6, "param_ratio": 15.1}
@@ -124,6 +125,27 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 
 
+def forecast_weight_reads(skeleton="h36m", observed=50, window=20, horizon=25, kernel=5,
+                          units=256, decoder_units=256):
+    """Weights (kernels and biases) one batch-1 CHA forecast reads from memory.
+
+    The long encoder runs once; every one of the 25 rollout steps applies the
+    short encoder and the decoder, so it reads all of their weights again,
+    whichever positions it recomputes (7.56 M weights a step for H3.6M: 30 MB
+    in float32). At batch 1 these reads, not the multiply-adds, bound the
+    latency: bytes / memory bandwidth is a floor no kernel choice removes.
+    """
+    d = len(get_skeleton(skeleton).used_dims)
+
+    def encoder(frames):
+        layers = chm_layers(skeleton, frames=frames, units=units, kernel=kernel)
+        biases = sum(l["nodes"] * l["cout"] for l in layers[:3]) + units
+        return sum(l["params"] for l in layers) + biases
+
+    decoder = (2 * units + 1) * decoder_units + (decoder_units + 1) * d
+    return encoder(observed) + horizon * (encoder(window) + decoder)
+
+
 def report(skeleton="h36m", with_keras=True):
     d = len(get_skeleton(skeleton).used_dims)
     chm, cem = chm_layers(skeleton), cem_layers(d)
@@ -137,6 +159,7 @@ def report(skeleton="h36m", with_keras=True):
                "cha": forecast_macs(skeleton),
                "cha_reuse_convolutions": forecast_macs(skeleton, reuse_convolutions=True),
                "cem": forecast_macs(skeleton, "cem")},
+           "forecast_weight_reads": forecast_weight_reads(skeleton),
            "paper": PAPER}
     out["compute_ratio"] = out["cem_mult_adds"] / out["chm_mult_adds"]
     out["param_ratio"] = out["cem_params"] / out["chm_params"]
@@ -170,7 +193,10 @@ def format_report(r):
     lines += ["", "Exact multiply-adds of one 25-frame forecast of the Keras models:",
               f"  CHA {m['cha'] / 1e6:,.0f}M (inference with reused convolutions "
               f"{m['cha_reuse_convolutions'] / 1e6:,.0f}M); CEM {m['cem'] / 1e6:,.0f}M; "
-              f"ratio {m['cem'] / m['cha']:.1f}"]
+              f"ratio {m['cem'] / m['cha']:.1f}",
+              f"Weights one batch-1 CHA forecast reads (long encoder once, short encoder and "
+              f"decoder 25 times): {r['forecast_weight_reads'] / 1e6:,.0f}M "
+              f"({4 * r['forecast_weight_reads'] / 1e6:,.0f} MB in float32)"]
     return "\n".join(lines)
 
 

@@ -27,21 +27,52 @@ from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest",
-           "split_cpu_devices", "set_threads"]
+           "split_cpu_devices", "set_threads", "resolve_threads"]
 
 
-def set_threads(intra_op=0, inter_op=-1):
-    """TensorFlow's thread pools; call before any TensorFlow work.
+SMALL_MACHINE_CORES = 4
 
-    ``intra_op``: threads inside one op (0: TensorFlow's default, all cores).
-    ``inter_op``: ops run at once (0: TensorFlow's default; -1: 1 on machines
-    with at most 4 cores, where concurrent ops each wanting every core
-    oversubscribe them: 29% more training throughput measured on 2 cores,
-    ``benchmarks/speed.py --inter_op_threads``; TensorFlow's default otherwise).
-    Returns the ``(intra_op, inter_op)`` set, 0 meaning TensorFlow's default.
+
+def resolve_threads(intra_op=0, inter_op=-1, workload="training", cores=None):
+    """The ``(intra_op, inter_op)`` pool sizes ``set_threads`` applies (0: TensorFlow's default).
+
+    ``intra_op`` 0 and ``inter_op`` -1 mean automatic. On machines with at most
+    4 cores, automatic is, for ``workload="training"``, one thread per op and
+    one op per core (the step's graph has many independent ops, and splitting
+    small ops across cores costs more than it gains: 1:2 trained 1.0-1.4x as
+    fast in fp32 and 1.5-1.7x in bf16 as TensorFlow's 2:1 on 2 cores,
+    ``benchmarks/speed.py --thread_settings``); for ``"inference"`` (a forecast
+    is a chain of dependent ops) every core for each op, one op at a time,
+    whose batch-1 latency was the best measured. An explicit ``intra_op`` with
+    automatic ``inter_op`` shares the cores out (training) or runs one op at a
+    time (inference). Larger machines keep TensorFlow's defaults.
     """
-    if inter_op == -1:
-        inter_op = 1 if (os.cpu_count() or 1) <= 4 else 0
+    if workload not in ("training", "inference"):
+        raise ValueError(f"workload must be 'training' or 'inference', got {workload!r}")
+    if intra_op < 0 or inter_op < -1:
+        raise ValueError(f"threads must be >= 0 and inter-op threads >= -1, got "
+                         f"{intra_op} and {inter_op}")
+    cores = cores or os.cpu_count() or 1
+    if inter_op != -1:
+        if workload == "training" and cores <= SMALL_MACHINE_CORES and intra_op == 0 and inter_op:
+            intra_op = max(1, cores // inter_op)
+        return intra_op, inter_op
+    if cores > SMALL_MACHINE_CORES:
+        return intra_op, 0
+    if workload == "inference":
+        return intra_op, 1
+    intra_op = intra_op or 1
+    return intra_op, max(1, cores // intra_op)
+
+
+def set_threads(intra_op=0, inter_op=-1, workload="training"):
+    """Size TensorFlow's thread pools (``resolve_threads``); call before any TensorFlow work.
+
+    ``intra_op``: threads inside one op (0: automatic). ``inter_op``: ops run
+    at once (-1: automatic; 0: TensorFlow's default). Returns the
+    ``(intra_op, inter_op)`` set, 0 meaning TensorFlow's default.
+    """
+    intra_op, inter_op = resolve_threads(intra_op, inter_op, workload)
     if intra_op:
         tf.config.threading.set_intra_op_parallelism_threads(intra_op)
     if inter_op:

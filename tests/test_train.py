@@ -173,6 +173,7 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     (["--filters=1,2"], "three positive integers"),
     (["--init_checkpoint=3"], "--init_checkpoint needs --init_from"),
     (["--init_from=/nonexistent/run"], "no config.json"),
+    (["--inter_op_threads=-3"], "--inter_op_threads=-3 must be >= -1"),
 ])
 def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
     d = str(tmp_path / "run")
@@ -234,3 +235,31 @@ def test_warm_start_refuses_another_architecture(tmp_path, tiny_run):
                        "--init_checkpoint=5"] + TINY, check=False)
     assert proc.returncode != 0 and "available steps: [6, 12]" in proc.stderr
     assert "Traceback" not in proc.stderr and not os.path.exists(d)
+
+
+@pytest.mark.parametrize("args,expected", [
+    # Automatic on a small machine: one thread per op, one op per core when training...
+    ((0, -1, "training", 2), (1, 2)),
+    ((0, -1, "training", 4), (1, 4)),
+    # ...every core for one op at a time for a forecast.
+    ((0, -1, "inference", 2), (0, 1)),
+    # An explicit side is kept and the other shares the cores out.
+    ((2, -1, "training", 4), (2, 2)),
+    ((0, 1, "training", 2), (2, 1)),
+    ((3, 0, "training", 2), (3, 0)),
+    # Larger machines keep TensorFlow's defaults.
+    ((0, -1, "training", 16), (0, 0)),
+    ((0, -1, "inference", 16), (0, 0)),
+])
+def test_resolve_threads(args, expected):
+    from cha_tf.training import resolve_threads
+    intra, inter, workload, cores = args
+    assert resolve_threads(intra, inter, workload, cores=cores) == expected
+
+
+def test_resolve_threads_rejects_bad_values():
+    from cha_tf.training import resolve_threads
+    with pytest.raises(ValueError, match="workload"):
+        resolve_threads(workload="serving")
+    with pytest.raises(ValueError, match="-2"):
+        resolve_threads(0, -2)

@@ -1,0 +1,45 @@
+"""cha_tf.complexity: formula counts checked against the Keras model's own weights."""
+
+import numpy as np
+import pytest
+
+from cha_tf.complexity import forecast_macs, forecast_weight_reads, report
+from cha_tf.model import CHA
+
+
+def _count(weights):
+    return sum(int(np.prod(w.shape)) for w in weights)
+
+
+@pytest.mark.parametrize("skeleton,dims", [("h36m", 54), ("cmu", 70)])
+def test_forecast_weight_reads_match_the_keras_model(skeleton, dims):
+    model = CHA(skeleton=skeleton)
+    model.build((None, 50, dims))
+    per_step = (_count(model.short_encoder.weights) + _count(model.decoder_hidden.weights)
+                + _count(model.decoder_output.weights))
+    expected = _count(model.long_encoder.weights) + model.horizon * per_step
+    assert forecast_weight_reads(skeleton) == expected
+    # Every weight of the model is read at least once.
+    assert forecast_weight_reads(skeleton) > _count(model.weights)
+
+
+def test_forecast_macs_match_the_keras_kernels():
+    model = CHA()
+    model.build((None, 50, 54))
+
+    def encoder(enc, frames):
+        convs = sum(_count(level.kernels) for level in enc.levels) * frames
+        return convs + int(np.prod(enc.feature.kernel.shape))
+
+    decoder = (int(np.prod(model.decoder_hidden.kernel.shape))
+               + int(np.prod(model.decoder_output.kernel.shape)))
+    expected = encoder(model.long_encoder, 50) + 25 * (encoder(model.short_encoder, 20) + decoder)
+    assert forecast_macs("h36m") == expected
+    reused = forecast_macs("h36m", reuse_convolutions=True)
+    assert 0.5 * expected < reused < expected
+
+
+def test_report_holds_the_weight_reads():
+    r = report("h36m", with_keras=False)
+    assert r["forecast_weight_reads"] == forecast_weight_reads("h36m")
+    assert 7e6 * 25 < r["forecast_weight_reads"] < 8e6 * 26
