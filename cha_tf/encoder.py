@@ -98,31 +98,49 @@ class HierarchicalEncoder(keras.layers.Layer):
         return (self.h1, self.h2, self.h3)
 
     def prepare_weights(self, training=False):
-        """Per level, ``HierarchicalConv1D.prepare_weights(training)``."""
-        return tuple(level.prepare_weights(training) for level in self.levels)
+        """Per level, ``HierarchicalConv1D.prepare_weights(training)``; then, at
+        inference, the output FC's kernel as ``[frames, channels, units]`` and
+        its bias in the compute dtype (``None`` in training: the Dense layer)."""
+        levels = tuple(level.prepare_weights(training) for level in self.levels)
+        return levels + (None if training else self._prepare_feature(),)
+
+    def _prepare_feature(self):
+        kernel = self.feature.kernel  # [frames * channels, units], frame-major
+        channels = self.h3.num_nodes * self.h3.filters
+        kernel = ops.reshape(kernel, (kernel.shape[0] // channels, channels, self.units))
+        return ops.cast(kernel, self.compute_dtype), ops.cast(self.feature.bias, self.compute_dtype)
 
     def call(self, inputs, training=None, prepared=None):
-        prepared = prepared or (None,) * 3
+        prepared = prepared or (None,) * 4
         x = inputs
         for level, weights in zip(self.levels, prepared):
             x = level(x, training=training, prepared=weights)
-        return self._feature(x)
+        return self._feature(x, training, prepared[3] if len(prepared) > 3 else None)
 
-    def _feature(self, x):
-        x = ops.reshape(x, (ops.shape(x)[0], -1))
-        x = self.feature(x)
+    def _feature(self, x, training=False, prepared=None):
+        if training:
+            x = self.feature(ops.reshape(x, (ops.shape(x)[0], -1)))
+        else:
+            # Inference: FC(flatten(x)) as one product per frame, summed over the
+            # frames (the same function, summed in float32): at batch 1 a
+            # [1, T*C] x [T*C, F] product is a matrix-vector product, which XLA's
+            # CPU back-end runs at about half the memory rate of the batched
+            # [T, 1, C] x [T, C, F] one.
+            kernel, bias = prepared if prepared is not None else self._prepare_feature()
+            per_frame = ops.matmul(ops.transpose(ops.cast(x, kernel.dtype), (1, 0, 2)), kernel)
+            x = ops.cast(ops.sum(ops.cast(per_frame, "float32"), axis=0), kernel.dtype) + bias
         if self.feature_activation == "leaky_relu":
             x = ops.leaky_relu(x, negative_slope=self.negative_slope)
         return x
 
     def encode_window(self, window, prepared=None):
         """Inference: ``(feature, level_outputs)`` for a window, to slide from."""
-        prepared = prepared or (None,) * 3
+        prepared = prepared or (None,) * 4
         outputs, x = [], window
         for level, weights in zip(self.levels, prepared):
             x = level(x, training=False, prepared=weights)
             outputs.append(x)
-        return self._feature(x), tuple(outputs)
+        return self._feature(x, False, prepared[3]), tuple(outputs)
 
     def slide_window(self, level_outputs, window, prepared=None):
         """Inference: ``encode_window`` of a window one frame after the last one.
@@ -134,7 +152,7 @@ class HierarchicalEncoder(keras.layers.Layer):
         20 positions of H1, H2, H3. The result equals ``encode_window(window)``
         up to float rounding.
         """
-        prepared = prepared or (None,) * 3
+        prepared = prepared or (None,) * 4
         left = (self.kernel_size - 1) // 2
         right = self.kernel_size - 1 - left
         changed_left, changed_right = 0, 1  # input frames that differ from a shift
@@ -143,7 +161,7 @@ class HierarchicalEncoder(keras.layers.Layer):
             changed_left, changed_right = changed_left + left, changed_right + right
             x = level.slide(previous, x, changed_left, changed_right, weights)
             outputs.append(x)
-        return self._feature(x), tuple(outputs)
+        return self._feature(x, False, prepared[3]), tuple(outputs)
 
     def compute_output_shape(self, input_shape):
         return (input_shape[0], self.units)

@@ -163,11 +163,16 @@ def _copy_weights(src, dst):
         wd.assign(ws)
 
 
-def _randomize(model, seed=0):
-    """Non-zero biases too, so that the zero padding of a window's edges matters."""
+def _randomize(model, seed=0, scale=0.3):
+    """Non-zero biases too, so that the zero padding of a window's edges matters.
+
+    At ``scale`` 0.3 the small model's rollout grows to ~1e7, so only
+    bit-identical computations agree within 1e-5 there; at 0.1 it stays
+    within ~10 and a 1e-5 tolerance allows float rounding.
+    """
     rng = np.random.RandomState(seed)
     for w in model.weights:
-        w.assign(0.3 * rng.normal(size=w.shape).astype("float32"))
+        w.assign(scale * rng.normal(size=w.shape).astype("float32"))
 
 
 @pytest.mark.parametrize("short_window, kernel_size, rollout", [
@@ -237,11 +242,37 @@ def test_mixed_bfloat16_precision():
 
 
 def test_training_and_inference_implementations_compute_the_same_function():
-    """Training runs per-node convolutions, inference the fused product (defaults)."""
+    """Training runs per-node convolutions and a flat FC, inference the fused
+    product and a per-frame FC (defaults): the same function up to rounding."""
     model = CHA(**SMALL, dropout=0.0, reuse_convolutions=False)
     x = _x(54)
     model(x)
-    _randomize(model)
+    _randomize(model, scale=0.1)
     assert model.short_encoder.h2.implementation != model.short_encoder.h2.inference_implementation
-    np.testing.assert_allclose(np.asarray(model(x, training=True)), np.asarray(model(x)),
-                               atol=1e-5, rtol=0)
+    trained, inferred = np.asarray(model(x, training=True)), np.asarray(model(x))
+    assert np.abs(trained - x[:, -1:]).max() > 1.0  # the rollout does move
+    np.testing.assert_allclose(trained, inferred, atol=1e-5, rtol=0)
+
+
+def test_inference_feature_is_the_dense_layer_per_frame():
+    """The per-frame FC of inference equals the Dense layer on the flattened frames."""
+    h = build_hierarchy(H36M)
+    enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=(4, 8, 8), units=6,
+                              dropout=0.0)
+    rng = np.random.RandomState(2)
+    x = rng.normal(size=(3, 20, 54)).astype("float32")
+    enc(x)
+    for w in enc.weights:
+        w.assign(0.3 * rng.normal(size=w.shape).astype("float32"))
+    h3 = x
+    for level in enc.levels:
+        h3 = level(h3, training=False)
+    flat = np.asarray(h3).reshape(3, -1) @ np.asarray(enc.feature.kernel) + np.asarray(
+        enc.feature.bias)
+    want = np.where(flat > 0, flat, 0.2 * flat)
+    np.testing.assert_allclose(np.asarray(enc(x)), want, atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(enc(x, training=True)), want, atol=1e-5, rtol=1e-5)
+    prepared = enc.prepare_weights()
+    assert prepared[3][0].shape == (20, 16, 6)
+    np.testing.assert_allclose(np.asarray(enc(x, prepared=prepared)), want, atol=1e-5,
+                               rtol=1e-5)

@@ -1,0 +1,29 @@
+"""benchmarks/speed.py: its flags fail clearly before any measurement."""
+
+import pytest
+
+from conftest import run_script
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--thread_settings=1:x"], "'1:x' is not INTRA:INTER"),
+    (["--thread_settings=2"], "'2' is not INTRA:INTER"),
+    (["--thread_settings=-1:2"], "INTRA must be >= 0"),
+    (["--thread_settings=1:2", "--only=memory"], "compares matmul, train and latency only"),
+])
+def test_bad_thread_settings_are_usage_errors(flags, message):
+    proc = run_script(["benchmarks/speed.py"] + flags, check=False, timeout=120)
+    assert proc.returncode != 0
+    assert message in proc.stdout + proc.stderr
+
+
+def test_parse_thread_settings():
+    import importlib.util
+    import os
+
+    from conftest import ROOT
+    spec = importlib.util.spec_from_file_location(
+        "speed", os.path.join(ROOT, "benchmarks", "speed.py"))
+    speed = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(speed)
+    assert speed.parse_thread_settings(["0:1", "1:2", "2:-1"]) == [(0, 1), (1, 2), (2, -1)]
