@@ -1,7 +1,7 @@
 """Speed benchmark: training throughput, matmul roofline, forecast latency, memory.
 
   python benchmarks/speed.py --output_json=speed.json [--train_steps=10] [--skip_cem]
-      [--only=matmul,train,latency,memory] [--precisions=float32,mixed_bfloat16]
+      [--only=matmul,train,latency,bandwidth,memory] [--precisions=float32,mixed_bfloat16]
       [--batches=16,64] [--threads=N] [--inter_op_threads=N] [--thread_settings=0:1,1:2]
 
 Everything is measured in one run on the same machine, so the ratios printed are
@@ -31,7 +31,8 @@ _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.
 _TRAIN_STEPS = flags.DEFINE_integer("train_steps", 10, "Timed training steps per setting.")
 _LATENCY_RUNS = flags.DEFINE_integer("latency_runs", 30, "Timed forecasts per latency figure.")
 _SKIP_CEM = flags.DEFINE_bool("skip_cem", False, "Skip the (slow, 177 M-parameter) CEM model.")
-_ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, latency, memory.")
+_ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, latency (includes bandwidth), "
+                         "bandwidth, memory.")
 _PRECISIONS = flags.DEFINE_list("precisions", ["float32", "mixed_bfloat16"],
                                 "CHA precisions to time (training and latency).")
 _BATCHES = flags.DEFINE_list("batches", ["16", "64"], "CHA training batch sizes to time.")
@@ -73,16 +74,42 @@ def matmul_rates(n=2048, runs=10):
 
 
 def read_bandwidth(megabytes=32, runs=20):
-    """Bytes per second TensorFlow reads when it sums a ``megabytes`` float32 tensor.
+    """Bytes per second this machine reads from a ``megabytes`` float32 array.
 
     32 MB is about what one batch-1 rollout step reads (the short encoder's and
     the decoder's weights), so this is the rate at which a forecast can stream
-    its weights, cache-resident or not, with this process's thread pools.
+    its weights. The best of NumPy sums with one thread and with one thread
+    per core (each over its share), whichever is faster here; TensorFlow's own
+    reduction reads more slowly and would overstate the floor.
     """
-    import tensorflow as tf
-    x = tf.ones((megabytes * 2 ** 20 // 4,), tf.float32)
-    f = tf.function(lambda v: tf.reduce_sum(v))
-    return megabytes * 2 ** 20 / _median_time(lambda: f(x).numpy(), runs)
+    import threading
+
+    import numpy as np
+    x = np.ones(megabytes * 2 ** 20 // 4, np.float32)
+    best = 0.0
+    for threads in sorted({1, os.cpu_count() or 1}):
+        parts = np.array_split(x, threads)
+
+        def read():
+            workers = [threading.Thread(target=part.sum) for part in parts]
+            for w in workers:
+                w.start()
+            for w in workers:
+                w.join()
+
+        best = max(best, x.nbytes / _median_time(read, runs))
+    return best
+
+
+def memory_floor():
+    """The batch-1 forecast's weight reads and the latency floor they set."""
+    from cha_tf.complexity import forecast_weight_reads
+    reads = forecast_weight_reads("h36m")
+    bandwidth = read_bandwidth()
+    return {"read_bandwidth_gb_per_s": bandwidth / 1e9,
+            "forecast_weight_mb_fp32": 4 * reads / 1e6,
+            "memory_floor_b1_fp32_ms": 1e3 * 4 * reads / bandwidth,
+            "memory_floor_b1_bf16_ms": 1e3 * 2 * reads / bandwidth}
 
 
 def train_throughput(encoder_type, batch, steps, precision="float32"):
@@ -130,13 +157,7 @@ def latency(runs, precisions):
     raw1 = np.zeros((1, 50, 99), "float32")
     raw1[..., list(H36M.used_dims)] = x1
     raw64 = np.repeat(raw1, 64, axis=0)
-    from cha_tf.complexity import forecast_weight_reads
-    reads = forecast_weight_reads("h36m")
-    bandwidth = read_bandwidth()
-    out = {"read_bandwidth_gb_per_s": bandwidth / 1e9,
-           "forecast_weight_mb_fp32": 4 * reads / 1e6,
-           "memory_floor_b1_fp32_ms": 1e3 * 4 * reads / bandwidth,
-           "memory_floor_b1_bf16_ms": 1e3 * 2 * reads / bandwidth}
+    out = memory_floor()
     for reuse in (False, True):
         model = CHA(reuse_convolutions=reuse)
         model.build((None, 50, 54))
@@ -225,7 +246,7 @@ def compare_thread_settings(settings, only):
                    f"--threads={intra}", f"--inter_op_threads={inter}",
                    f"--train_steps={_TRAIN_STEPS.value}", f"--latency_runs={_LATENCY_RUNS.value}",
                    f"--precisions={','.join(_PRECISIONS.value)}",
-                   f"--batches={','.join(_BATCHES.value)}", "--skip_cem"]
+                   f"--batches={','.join(_BATCHES.value)}", f"--skip_cem={_SKIP_CEM.value}"]
             print(f"-- threads {intra}:{inter}", flush=True)
             proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             if proc.returncode:
@@ -300,6 +321,10 @@ def main(argv):
         result["train_samples_per_s"] = train
         for k, v in train.items():
             print(f"{k}: {v:.3g}", flush=True)
+    if "bandwidth" in only and "latency" not in only:
+        result["latency"] = memory_floor()
+        for k, v in result["latency"].items():
+            print(f"{k}: {v:.1f}", flush=True)
     if "latency" in only:
         result["latency"] = latency(_LATENCY_RUNS.value, _PRECISIONS.value)
         for k, v in result["latency"].items():
