@@ -70,7 +70,11 @@ def main(argv):
     if _MODEL_DIR.value:
         from cha_tf import run_config
         from cha_tf.predictors import keras_predictor
-        model, stats_dict, config, path = run_config.load_run(_MODEL_DIR.value, _CHECKPOINT.value)
+        try:
+            model, stats_dict, config, path = run_config.load_run(_MODEL_DIR.value,
+                                                                  _CHECKPOINT.value)
+        except (FileNotFoundError, ValueError) as e:
+            raise app.UsageError(f"--model_dir={_MODEL_DIR.value}: {e}") from None
         trained_on = config["flags"]["dataset"]
         stats = data_utils.NormStats.from_dict(stats_dict)
         predictor = keras_predictor(model)

@@ -54,6 +54,10 @@ _PRECISION = flags.DEFINE_enum(
     "float32, or mixed_bfloat16: encoders and decoder compute in bfloat16 (AMX/AVX512-BF16 "
     "CPUs, recent GPUs), variables and the rollout's residual sums stay float32.")
 _JIT = flags.DEFINE_bool("jit_compile", False, "Compile the training step with XLA.")
+_KEEP_EVALUATED = flags.DEFINE_bool(
+    "keep_evaluated", True, "Keep the weights of every periodically evaluated step in "
+    "MODEL_DIR/checkpoints/evaluated/ (80 MB each for the full model) beyond the 5 most recent "
+    "checkpoints, so eval.py, export and publish_run can use any step of the eval history.")
 _THREADS = flags.DEFINE_integer(
     "threads", 0, "Intra-op threads (0: automatic: 1 on machines with at most 4 cores, "
     "TensorFlow's default otherwise; see cha_tf.training.resolve_threads).")
@@ -237,7 +241,8 @@ def main(argv):
                       learning_rate=_LR.value, batch_size=_BATCH.value,
                       iterations=_ITERATIONS.value, checkpoint_every=_CHECKPOINT_EVERY.value,
                       eval_every=_EVAL_EVERY.value, log_every=_LOG_EVERY.value,
-                      evaluate_fn=evaluate_fn, strategy=strategy, jit_compile=_JIT.value)
+                      evaluate_fn=evaluate_fn, strategy=strategy, jit_compile=_JIT.value,
+                      keep_evaluated=_KEEP_EVALUATED.value)
     if trainer.is_chief:
         os.makedirs(model_dir, exist_ok=True)
         if not os.path.isfile(stats_path):

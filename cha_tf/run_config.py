@@ -69,6 +69,37 @@ def read_stats(model_dir):
         return json.load(f)
 
 
+EVALUATED_DIR = "evaluated"  # checkpoints/evaluated/ckpt-N: weights of each evaluated step
+
+
+def available_steps(model_dir):
+    """Steps with a readable checkpoint: the recent ones and every evaluated one."""
+    import tensorflow as tf
+    ckpt_dir = os.path.join(model_dir, "checkpoints")
+    steps = set()
+    for folder in (ckpt_dir, os.path.join(ckpt_dir, EVALUATED_DIR)):
+        for index in tf.io.gfile.glob(os.path.join(folder, "ckpt-*.index")):
+            tail = os.path.basename(index)[len("ckpt-"):-len(".index")]
+            if tail.isdigit():
+                steps.add(int(tail))
+    return sorted(steps)
+
+
+def checkpoint_path(model_dir, step):
+    """The checkpoint prefix of step ``step``: a recent checkpoint (weights and
+    optimizer) if kept, else the evaluated weights; FileNotFoundError naming the
+    available steps otherwise."""
+    import tensorflow as tf
+    ckpt_dir = os.path.join(model_dir, "checkpoints")
+    for folder in (ckpt_dir, os.path.join(ckpt_dir, EVALUATED_DIR)):
+        path = os.path.join(folder, f"ckpt-{int(step)}")
+        if tf.io.gfile.exists(path + ".index"):
+            return path
+    raise FileNotFoundError(
+        f"--checkpoint={step}: {os.path.join(ckpt_dir, f'ckpt-{int(step)}')} does not exist; "
+        f"available steps: {available_steps(model_dir)}")
+
+
 def load_run(model_dir, checkpoint=None, model_overrides=None):
     """Rebuild a trained CHA from its run directory.
 
@@ -110,13 +141,7 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         if path is None:
             raise FileNotFoundError(f"no checkpoint in {ckpt_dir}")
     elif str(checkpoint).isdigit():
-        path = os.path.join(ckpt_dir, f"ckpt-{int(checkpoint)}")
-        if not tf.io.gfile.exists(path + ".index"):
-            available = sorted(
-                int(p.rsplit("-", 1)[1].split(".")[0])
-                for p in tf.io.gfile.glob(os.path.join(ckpt_dir, "ckpt-*.index")))
-            raise FileNotFoundError(
-                f"--checkpoint={checkpoint}: {path} does not exist; available steps: {available}")
+        path = checkpoint_path(model_dir, int(checkpoint))
     else:
         path = str(checkpoint)
     tf.train.Checkpoint(model=model).restore(path).expect_partial().assert_existing_objects_matched()

@@ -164,6 +164,10 @@ class Trainer:
         every ``eval_every`` steps and at the end.
       strategy: a ``tf.distribute.Strategy``.
       max_to_keep: checkpoints kept.
+      keep_evaluated: also keep the model weights of every evaluated step in
+        ``checkpoints/evaluated/ckpt-N`` (weights only, no optimizer state: 80 MB
+        for the full model), beyond ``max_to_keep``, so that each step of the
+        evaluation history can be evaluated again, exported or published.
       jit_compile: compile the step with XLA.
       init_weights: optional ``{weight key: array}`` (keys as
         ``cha_tf.pretrained.weight_key``) that start a run whose ``model_dir``
@@ -175,8 +179,9 @@ class Trainer:
     def __init__(self, model_fn, sampler, model_dir, observed_frames=50, learning_rate=5e-5,
                  batch_size=16, iterations=1000, checkpoint_every=100, eval_every=0,
                  log_every=10, evaluate_fn=None, strategy=None, max_to_keep=5,
-                 jit_compile=False, log=None, init_weights=None):
+                 jit_compile=False, log=None, init_weights=None, keep_evaluated=True):
         self.sampler = sampler
+        self.keep_evaluated = bool(keep_evaluated)
         self.init_weights = init_weights
         self.model_dir = model_dir
         self.observed_frames = observed_frames
@@ -305,6 +310,16 @@ class Trainer:
         path = self.manager.save(checkpoint_number=int(self.step.numpy()))
         return path
 
+    def _keep_weights(self, step):
+        from cha_tf.run_config import EVALUATED_DIR
+        prefix = os.path.join(self.manager.directory, EVALUATED_DIR, f"ckpt-{int(step)}")
+        if not tf.io.gfile.exists(prefix + ".index"):
+            weights_only = tf.train.Checkpoint(model=self.model)
+            # Created before write() so the file has it, as a save() would:
+            # loaders assert that every object of theirs is in the file.
+            weights_only.save_counter.assign(1)
+            weights_only.write(prefix)
+
     def evaluate(self, step, writer):
         if not self.evaluate_fn:
             return None
@@ -320,6 +335,8 @@ class Trainer:
                         for ms, v in zip(result["horizons_ms"], entry.get("mean", [])):
                             tf.summary.scalar(f"eval_{result['protocol']}/{name}/{ms}ms", v)
                 writer.flush()
+        if self.is_chief and self.keep_evaluated:
+            self._keep_weights(step)
         avg = result["average"].get("mean")
         if avg:
             self.log(f"eval step {step}: average Euler error "

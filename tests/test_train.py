@@ -263,3 +263,31 @@ def test_resolve_threads_rejects_bad_values():
         resolve_threads(workload="serving")
     with pytest.raises(ValueError, match="-2"):
         resolve_threads(0, -2)
+
+
+def test_evaluated_steps_stay_loadable_beyond_the_recent_checkpoints(tmp_path):
+    """Every periodically evaluated step keeps its weights: eval.py reproduces its
+    history entry after the recent-checkpoint window has moved on."""
+    d = str(tmp_path / "run")
+    run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=8",
+                                      "--checkpoint_every=1", "--eval_every=2"])
+    recent = sorted(os.path.basename(p) for p in glob.glob(os.path.join(d, "checkpoints",
+                                                                         "ckpt-*.index")))
+    assert recent == [f"ckpt-{s}.index" for s in (4, 5, 6, 7, 8)]
+    from cha_tf import run_config
+    assert run_config.available_steps(d) == [2, 4, 5, 6, 7, 8]
+    assert run_config.checkpoint_path(d, 2).endswith(os.path.join("evaluated", "ckpt-2"))
+    out = str(tmp_path / "step2.json")
+    run_script(["eval.py", f"--model_dir={d}", "--checkpoint=2", f"--output_json={out}"])
+    history = {json.loads(l)["step"]: json.loads(l) for l in open(os.path.join(d, "eval_history.jsonl"))}
+    np.testing.assert_allclose(json.load(open(out))["average"]["mean"],
+                               history[2]["average"]["mean"], atol=1e-6)
+    assert not np.allclose(history[2]["average"]["mean"], history[8]["average"]["mean"])
+    bad = run_script(["eval.py", f"--model_dir={d}", "--checkpoint=3"], check=False)
+    assert bad.returncode != 0 and "available steps: [2, 4, 5, 6, 7, 8]" in bad.stderr
+    assert "Traceback" not in bad.stderr
+    # --keep_evaluated=false keeps only the recent checkpoints.
+    d2 = str(tmp_path / "run2")
+    run_script(["train.py"] + TINY + [f"--model_dir={d2}", "--iterations=2", "--eval_every=2",
+                                      "--keep_evaluated=false"])
+    assert not os.path.exists(os.path.join(d2, "checkpoints", "evaluated"))

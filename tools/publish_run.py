@@ -103,6 +103,7 @@ def main(argv):
         raise app.UsageError(f"--pretrained_dir={_PRETRAINED_DIR.value} exists; pretrained folders "
                              "are never overwritten (remove it first)")
 
+    from cha_tf import run_config
     from data_utils.plots import plot_training_curves
     import tensorflow as tf
 
@@ -111,6 +112,10 @@ def main(argv):
         if not _CHECKPOINT.value.isdigit():
             raise app.UsageError(f"--checkpoint={_CHECKPOINT.value} must be a step number")
         step = _CHECKPOINT.value
+        try:
+            run_config.checkpoint_path(model_dir, int(step))
+        except FileNotFoundError as e:
+            raise app.UsageError(str(e)) from None
     else:
         latest = tf.train.latest_checkpoint(ckpt_dir)
         if latest is None:
@@ -153,7 +158,7 @@ def main(argv):
             "git_dirty": config.get("git_dirty"),
             "starts": config.get("starts"),
             "init_from": config.get("init_from"),
-            "checkpoint": os.path.join(os.path.relpath(ckpt_dir, ROOT), f"ckpt-{step}"),
+            "checkpoint": os.path.relpath(run_config.checkpoint_path(model_dir, int(step)), ROOT),
             "iterations": int(step),
             "compute_seconds": round(_compute_seconds(metrics)),
             "compute_seconds_note": f"sum of the gaps between logged steps under {_PAUSE_S} s "
