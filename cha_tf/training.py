@@ -40,7 +40,7 @@ def resolve_threads(intra_op=0, inter_op=-1, workload="training", cores=None):
     4 cores, automatic is, for ``workload="training"``, one thread per op and
     one op per core (the step's graph has many independent ops, and splitting
     small ops across cores costs more than it gains: 1:2 trained 1.0-1.4x as
-    fast in fp32 and 1.5-1.7x in bf16 as TensorFlow's 2:1 on 2 cores,
+    fast in fp32 and ~1.5x in bf16 as TensorFlow's 2:1 on 2 cores,
     ``benchmarks/speed.py --thread_settings``); for ``"inference"`` (a forecast
     is a chain of dependent ops) every core for each op, one op at a time,
     whose batch-1 latency was the best measured. An explicit ``intra_op`` with
