@@ -256,7 +256,7 @@ def main(argv):
                 {"from_step": None, "git_commit": previous.get("git_commit"),
                  "git_dirty": previous.get("git_dirty"), "written": previous.get("written")}]
         latest = trainer.manager.latest_checkpoint
-        starts.append({"from_step": int(latest.rsplit("-", 1)[1]) if latest else 0,
+        starts.append({"from_step": run_config.checkpoint_step(latest) if latest else 0,
                        "git_commit": commit, "git_dirty": dirty, "written": written})
         run_config.write_json_atomic(config_path, {
             "flags": flag_values, "command": sys.argv, "model": trainer.model.get_config(),

@@ -115,7 +115,7 @@ class HierarchicalEncoder(keras.layers.Layer):
         x = inputs
         for level, weights in zip(self.levels, prepared):
             x = level(x, training=training, prepared=weights)
-        return self._feature(x, training, prepared[3] if len(prepared) > 3 else None)
+        return self._feature(x, training, prepared[3])
 
     def _feature(self, x, training=False, prepared=None):
         if training:

@@ -72,17 +72,24 @@ def read_stats(model_dir):
 EVALUATED_DIR = "evaluated"  # checkpoints/evaluated/ckpt-N: weights of each evaluated step
 
 
+def checkpoint_step(path):
+    """The step N of a checkpoint prefix ``.../ckpt-N`` (or its ``.index`` file), else None."""
+    tail = os.path.basename(str(path))
+    if tail.endswith(".index"):
+        tail = tail[:-len(".index")]
+    number = tail[len("ckpt-"):]
+    return int(number) if tail.startswith("ckpt-") and number.isdigit() else None
+
+
 def available_steps(model_dir):
     """Steps with a readable checkpoint: the recent ones and every evaluated one."""
     import tensorflow as tf
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     steps = set()
     for folder in (ckpt_dir, os.path.join(ckpt_dir, EVALUATED_DIR)):
-        for index in tf.io.gfile.glob(os.path.join(folder, "ckpt-*.index")):
-            tail = os.path.basename(index)[len("ckpt-"):-len(".index")]
-            if tail.isdigit():
-                steps.add(int(tail))
-    return sorted(steps)
+        steps.update(checkpoint_step(index)
+                     for index in tf.io.gfile.glob(os.path.join(folder, "ckpt-*.index")))
+    return sorted(steps - {None})
 
 
 def checkpoint_path(model_dir, step):

@@ -291,3 +291,11 @@ def test_evaluated_steps_stay_loadable_beyond_the_recent_checkpoints(tmp_path):
     run_script(["train.py"] + TINY + [f"--model_dir={d2}", "--iterations=2", "--eval_every=2",
                                       "--keep_evaluated=false"])
     assert not os.path.exists(os.path.join(d2, "checkpoints", "evaluated"))
+
+
+def test_checkpoint_step():
+    from cha_tf.run_config import checkpoint_step
+    assert checkpoint_step("/runs/a/checkpoints/ckpt-2750") == 2750
+    assert checkpoint_step("checkpoints/evaluated/ckpt-5.index") == 5
+    assert checkpoint_step("pretrained/h36m/weights.npz") is None
+    assert checkpoint_step("ckpt-latest") is None

@@ -35,6 +35,8 @@ from absl import app, flags
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from cha_tf import run_config  # noqa: E402  (light: TensorFlow loads inside its functions)
+
 _MODEL_DIR = flags.DEFINE_string("model_dir", None, "The train.py run directory.")
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder "
                                 "(not needed for synthetic runs).")
@@ -72,9 +74,8 @@ def _shifted(run_dir):
     label = os.path.basename(os.path.normpath(run_dir))
     config = json.load(open(os.path.join(run_dir, "config.json")))
     source = (config.get("init_from") or {}).get("checkpoint") or ""
-    tail = os.path.basename(source)
-    if tail.startswith("ckpt-") and tail[5:].isdigit():
-        offset = int(tail[5:])
+    offset = run_config.checkpoint_step(source)
+    if offset is not None:
         metrics = [dict(m, step=m["step"] + offset) for m in metrics]
         history = [dict(h, step=h["step"] + offset) for h in history]
         label += f" (warm start at step {offset})"
@@ -103,7 +104,6 @@ def main(argv):
         raise app.UsageError(f"--pretrained_dir={_PRETRAINED_DIR.value} exists; pretrained folders "
                              "are never overwritten (remove it first)")
 
-    from cha_tf import run_config
     from data_utils.plots import plot_training_curves
     import tensorflow as tf
 
@@ -113,14 +113,14 @@ def main(argv):
             raise app.UsageError(f"--checkpoint={_CHECKPOINT.value} must be a step number")
         step = _CHECKPOINT.value
         try:
-            run_config.checkpoint_path(model_dir, int(step))
+            ckpt_path = run_config.checkpoint_path(model_dir, int(step))
         except FileNotFoundError as e:
             raise app.UsageError(str(e)) from None
     else:
-        latest = tf.train.latest_checkpoint(ckpt_dir)
-        if latest is None:
+        ckpt_path = tf.train.latest_checkpoint(ckpt_dir)
+        if ckpt_path is None:
             raise app.UsageError(f"--model_dir={model_dir} has no checkpoint in {ckpt_dir}")
-        step = latest.rsplit("-", 1)[1]
+        step = str(run_config.checkpoint_step(ckpt_path))
     source, created = model_dir, None
     if _PRETRAINED_DIR.value:
         _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}", f"--checkpoint={step}",
@@ -158,7 +158,7 @@ def main(argv):
             "git_dirty": config.get("git_dirty"),
             "starts": config.get("starts"),
             "init_from": config.get("init_from"),
-            "checkpoint": os.path.relpath(run_config.checkpoint_path(model_dir, int(step)), ROOT),
+            "checkpoint": os.path.relpath(ckpt_path, ROOT),
             "iterations": int(step),
             "compute_seconds": round(_compute_seconds(metrics)),
             "compute_seconds_note": f"sum of the gaps between logged steps under {_PAUSE_S} s "
