@@ -82,6 +82,10 @@ def main(argv):
         if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
             origin = (config["pretrained"].get("source") or {}).get("checkpoint") or "weights"
             source = f"{os.path.basename(origin)}, {config['pretrained']['dtype']}"
+        total = run_config.total_iterations(config, path)
+        if total is not None and run_config.iterations_before(config):  # a warm start's weights
+            source = source.replace(",", f" = {total} it.,", 1) if "," in source \
+                else f"{source} = {total} it."
         model_name = f"CHA ({os.path.basename(os.path.normpath(_MODEL_DIR.value))}, {source})"
         print(f"loaded {path} ({trained_on}, {model.num_dims} dims)", flush=True)
     elif _SAVED_MODEL.value:

@@ -164,7 +164,8 @@ def _initial_weights(model_kwargs, model_dir):
                              + "; ".join(differ) + ")")
     weights = {weight_key(w): w.numpy() for w in source.weights}
     return weights, {"path": os.path.abspath(source_dir), "checkpoint": os.path.abspath(path),
-                     "pretrained_from": source_config.get("pretrained", {}).get("source")}
+                     "pretrained_from": source_config.get("pretrained", {}).get("source"),
+                     "source_iterations": run_config.total_iterations(source_config, path)}
 
 
 def main(argv):

@@ -81,6 +81,33 @@ def checkpoint_step(path):
     return int(number) if tail.startswith("ckpt-") and number.isdigit() else None
 
 
+def iterations_before(config):
+    """Training iterations behind step 0 of the run whose ``config.json`` (or
+    ``publish_run`` record) this is: 0 from scratch, else those of the weights
+    its ``--init_from`` warm start loaded (``source_iterations``; older records:
+    the step of the source's ``ckpt-N``, or of the checkpoint a pretrained
+    source was made from). None when the record does not tell."""
+    init = config.get("init_from")
+    if not init:
+        return 0
+    if init.get("source_iterations") is not None:
+        return int(init["source_iterations"])
+    step = checkpoint_step(init.get("checkpoint") or "")
+    if step is None:
+        step = checkpoint_step((init.get("pretrained_from") or {}).get("checkpoint") or "")
+    return step
+
+
+def total_iterations(config, checkpoint):
+    """Training iterations behind the weights at ``checkpoint`` (a ``ckpt-N`` of
+    the run whose config this is; for a pretrained folder's config, the
+    checkpoint it was made from), warm-start sources included; None if unknown."""
+    if config.get("pretrained"):
+        checkpoint = (config["pretrained"].get("source") or {}).get("checkpoint") or ""
+    step, before = checkpoint_step(checkpoint), iterations_before(config)
+    return None if step is None or before is None else before + step
+
+
 def available_steps(model_dir):
     """Steps with a readable checkpoint: the recent ones and every evaluated one."""
     import tensorflow as tf

@@ -19,7 +19,8 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
             "metrics.jsonl", "eval_history.jsonl", "run.json", "training_curves.png",
             "plots"} <= names
     record = json.load(open(os.path.join(out, "run.json")))
-    assert record["iterations"] == 6 and record["published_from"].endswith("pretrained")
+    assert record["iterations"] == record["iterations_this_run"] == 6
+    assert record["published_from"].endswith("pretrained")
     assert "float16" in record["model"] and len(record["average_srnn8"]) == 8
     assert record["init_from"] is None and record["command"].startswith("train.py")
     assert {"weights.npz", "eval_srnn8.json", "eval_srnn8.md"} <= set(os.listdir(pre))
@@ -54,9 +55,23 @@ def test_warm_started_runs_are_drawn_from_their_source_step(tmp_path):
     label, metrics, history = publish_run._shifted(str(run))
     assert label == "ft (warm start at step 700)"
     assert metrics[0]["step"] == 710 and history[0]["step"] == 850
+    # A warm start from a pretrained folder counts on from the run the folder was made from.
+    (run / "config.json").write_text(json.dumps({"init_from": {
+        "checkpoint": "/x/pretrained/cmu/weights.npz",
+        "pretrained_from": {"checkpoint": "runs/cmu_paper/checkpoints/ckpt-502"}}}))
+    label, metrics, history = publish_run._shifted(str(run))
+    assert label == "ft (warm start at step 502)" and history[0]["step"] == 652
     (run / "config.json").write_text(json.dumps({"init_from": None}))
     label, metrics, _ = publish_run._shifted(str(run))
     assert label == "ft" and metrics[0]["step"] == 10
+    # A published results folder (run.json, no config.json) is drawn too.
+    os.remove(run / "config.json")
+    (run / "run.json").write_text(json.dumps({"init_from": {"source_iterations": 40}}))
+    label, metrics, _ = publish_run._shifted(str(run))
+    assert label == "ft (warm start at step 40)" and metrics[0]["step"] == 50
+    os.remove(run / "run.json")
+    with pytest.raises(Exception, match="neither config.json"):
+        publish_run._shifted(str(run))
 
 
 def test_failed_publish_removes_the_pretrained_folder_it_made(tiny_run, tmp_path, monkeypatch):

@@ -208,6 +208,8 @@ def test_warm_start_from_a_run_and_from_a_pretrained_folder(tmp_path, tiny_run):
         assert "warm start from" in out and "finished: complete at step 1" in out
         record = json.load(open(os.path.join(d, "config.json")))["init_from"]
         assert record["checkpoint"].endswith(("ckpt-12", "weights.npz"))
+        # Both sources hold the tiny run's 12 iterations, which this run counts on from.
+        assert record["source_iterations"] == 12
         trained = _weights(_latest(d))
         key = lambda path: path.split("/", 1)[1]  # noqa: E731
         diffs = {key(p): np.abs(v - source[q]).max()
@@ -222,6 +224,10 @@ def test_warm_start_from_a_run_and_from_a_pretrained_folder(tmp_path, tiny_run):
         config = json.load(open(os.path.join(d, "config.json")))
         assert config["init_from"] == record
         assert [s["from_step"] for s in config["starts"]] == [0, 1]
+        # eval.py names the weights by all the iterations behind them.
+        j = os.path.join(d, "eval.json")
+        run_script(["eval.py", f"--model_dir={d}", f"--output_json={j}"])
+        assert json.load(open(j))["model"] == f"CHA ({os.path.basename(d)}, ckpt-2 = 14 it.)"
 
 
 def test_warm_start_refuses_another_architecture(tmp_path, tiny_run):
@@ -291,6 +297,25 @@ def test_evaluated_steps_stay_loadable_beyond_the_recent_checkpoints(tmp_path):
     run_script(["train.py"] + TINY + [f"--model_dir={d2}", "--iterations=2", "--eval_every=2",
                                       "--keep_evaluated=false"])
     assert not os.path.exists(os.path.join(d2, "checkpoints", "evaluated"))
+
+
+def test_iterations_behind_a_warm_start():
+    from cha_tf.run_config import iterations_before, total_iterations
+    scratch = {"init_from": None}
+    assert iterations_before(scratch) == 0 and total_iterations(scratch, "c/ckpt-40") == 40
+    from_run = {"init_from": {"checkpoint": "/r/a/checkpoints/ckpt-700", "source_iterations": 900}}
+    assert iterations_before(from_run) == 900 and total_iterations(from_run, "ckpt-50") == 950
+    # Records written before source_iterations: the source's ckpt-N, or the
+    # checkpoint a pretrained source was made from.
+    assert iterations_before({"init_from": {"checkpoint": "/r/a/checkpoints/ckpt-700"}}) == 700
+    old_pretrained = {"init_from": {"checkpoint": "/p/cmu/weights.npz", "pretrained_from": {
+        "checkpoint": "runs/cmu_paper/checkpoints/ckpt-502"}}}
+    assert iterations_before(old_pretrained) == 502
+    assert iterations_before({"init_from": {"checkpoint": "/p/x/weights.npz"}}) is None
+    assert total_iterations({"init_from": {"checkpoint": "/p/x/weights.npz"}}, "ckpt-5") is None
+    # A pretrained folder's config counts the run it was made from.
+    folder = dict(old_pretrained, pretrained={"source": {"checkpoint": "runs/c/checkpoints/ckpt-3000"}})
+    assert total_iterations(folder, "/p/new/weights.npz") == 3502
 
 
 def test_checkpoint_step():

@@ -2,7 +2,7 @@
 
   python tools/publish_run.py --model_dir=runs/h36m_paper --data_dir=/data/h3.6m.zip \\
       --output_dir=results/h36m_paper_settings [--checkpoint=N] [--pretrained_dir=pretrained/h36m] \\
-      [--compare=runs/other_run] [--plot_actions=walking]
+      [--compare=runs/other_run,results/published_folder] [--plot_actions=walking]
 
 Writes, into ``--output_dir`` (built in a temporary folder next to it and
 swapped in only when everything succeeded, so a failure leaves the previous
@@ -45,7 +45,8 @@ _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Step of the run (default:
 _PRETRAINED_DIR = flags.DEFINE_string(
     "pretrained_dir", None, "Also write the checkpoint as a pretrained folder here and publish "
     "the numbers of those (float16) weights.")
-_COMPARE = flags.DEFINE_list("compare", [], "Other run directories drawn in the curves.")
+_COMPARE = flags.DEFINE_list("compare", [], "Other run directories (or published results "
+                              "folders, with their logs and run.json) drawn in the curves.")
 _PLOT_ACTIONS = flags.DEFINE_string("plot_actions", "walking", "Actions eval.py draws.")
 # Gaps between logged steps longer than this are pauses (stopped sessions), not compute.
 _PAUSE_S = 600
@@ -66,16 +67,25 @@ def _run(args):
     return proc.stdout
 
 
+def _run_record(run_dir):
+    """A run directory's ``config.json``, or a published folder's ``run.json``."""
+    for name in ("config.json", "run.json"):
+        if os.path.isfile(os.path.join(run_dir, name)):
+            return json.load(open(os.path.join(run_dir, name)))
+    raise app.UsageError(f"{run_dir} has neither config.json (a train.py run) nor run.json "
+                         "(a published results folder)")
+
+
 def _shifted(run_dir):
-    """``(label, metrics, history)`` of a run, its steps counted on from a warm start's source
-    checkpoint (``ckpt-N`` of another run), so warm-started runs line up with their source."""
+    """``(label, metrics, history)`` of a run (or published results folder), its
+    steps counted on from the iterations behind its warm start
+    (``run_config.iterations_before``: a run's ``ckpt-N`` or a pretrained
+    folder), so a continuation lines up with the run it continues."""
     metrics = _read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
     history = _read_jsonl(os.path.join(run_dir, "eval_history.jsonl"))
     label = os.path.basename(os.path.normpath(run_dir))
-    config = json.load(open(os.path.join(run_dir, "config.json")))
-    source = (config.get("init_from") or {}).get("checkpoint") or ""
-    offset = run_config.checkpoint_step(source)
-    if offset is not None:
+    offset = run_config.iterations_before(_run_record(run_dir))
+    if offset:
         metrics = [dict(m, step=m["step"] + offset) for m in metrics]
         history = [dict(h, step=h["step"] + offset) for h in history]
         label += f" (warm start at step {offset})"
@@ -97,9 +107,10 @@ def main(argv):
     if not os.path.isfile(os.path.join(model_dir, "config.json")):
         raise app.UsageError(f"--model_dir={model_dir} is not a train.py run (no config.json)")
     for other in _COMPARE.value:
-        if not all(os.path.isfile(os.path.join(other, n)) for n in ("metrics.jsonl", "config.json")):
-            raise app.UsageError(f"--compare={other} is not a train.py run (metrics.jsonl, "
-                                 "config.json)")
+        if not (os.path.isfile(os.path.join(other, "metrics.jsonl"))
+                and any(os.path.isfile(os.path.join(other, n)) for n in ("config.json", "run.json"))):
+            raise app.UsageError(f"--compare={other} is neither a train.py run nor a published "
+                                 "results folder (metrics.jsonl with config.json or run.json)")
     if _PRETRAINED_DIR.value and os.path.exists(_PRETRAINED_DIR.value):
         raise app.UsageError(f"--pretrained_dir={_PRETRAINED_DIR.value} exists; pretrained folders "
                              "are never overwritten (remove it first)")
@@ -159,10 +170,11 @@ def main(argv):
             "starts": config.get("starts"),
             "init_from": config.get("init_from"),
             "checkpoint": os.path.relpath(ckpt_path, ROOT),
-            "iterations": int(step),
+            "iterations": run_config.total_iterations(config, ckpt_path),
+            "iterations_this_run": int(step),
             "compute_seconds": round(_compute_seconds(metrics)),
-            "compute_seconds_note": f"sum of the gaps between logged steps under {_PAUSE_S} s "
-                                    "(pauses between sessions left out)",
+            "compute_seconds_note": f"this run's steps: sum of the gaps between logged steps "
+                                    f"under {_PAUSE_S} s (pauses between sessions left out)",
             "published_from": os.path.relpath(source, ROOT),
             "model": result["model"],
             "average_srnn8": result["average"]["mean"],
