@@ -9,8 +9,9 @@ comparable even when the machine is shared; absolute figures are not. The
 training FLOP/s use the exact multiply-adds of the Keras model
 (``cha_tf.complexity.forecast_macs``; 2 FLOPs each, training = 3x the forward
 pass) and are compared with the dense matmul rate of the same precision. The
-batch-1 latency comes with its memory floor: the weights one forecast reads
-(``cha_tf.complexity.forecast_weight_reads``) over the measured read bandwidth.
+batch-1 latency comes with its floors: the weights one forecast reads
+(``cha_tf.complexity.forecast_weight_reads``) over the read rate of a BLAS
+matrix-vector product, and its multiply-adds over the matmul rate.
 """
 
 import json
@@ -73,43 +74,44 @@ def matmul_rates(n=2048, runs=10):
     return out
 
 
-def read_bandwidth(megabytes=32, runs=20):
-    """Bytes per second this machine reads from a ``megabytes`` float32 array.
+def read_bandwidth(megabytes=26, runs=30):
+    """Bytes per second a matrix-vector product streams a ``megabytes`` float32 matrix.
 
-    32 MB is about what one batch-1 rollout step reads (the short encoder's and
-    the decoder's weights), so this is the rate at which a forecast can stream
-    its weights. The best of NumPy sums with one thread and with one thread
-    per core (each over its share), whichever is faster here; TensorFlow's own
-    reduction reads more slowly and would overstate the floor.
+    ``[1, K] x [K, K]`` through NumPy's BLAS (its own threads, all cores), whose
+    kernel does one multiply-add per weight it reads, so its rate is the read
+    rate a batch-1 forecast's products could reach. 26 MB is about what one
+    rollout step reads (the short encoder's and the decoder's weights). A plain
+    reduction (``np.sum``) is no measure: its pairwise summation is compute-bound
+    at about half this rate (the figure before this version used it).
     """
-    import threading
-
     import numpy as np
-    x = np.ones(megabytes * 2 ** 20 // 4, np.float32)
-    best = 0.0
-    for threads in sorted({1, os.cpu_count() or 1}):
-        parts = np.array_split(x, threads)
-
-        def read():
-            workers = [threading.Thread(target=part.sum) for part in parts]
-            for w in workers:
-                w.start()
-            for w in workers:
-                w.join()
-
-        best = max(best, x.nbytes / _median_time(read, runs))
-    return best
+    k = int((megabytes * 1e6 / 4) ** 0.5)
+    rng = np.random.default_rng(0)
+    w = rng.random((k, k), dtype=np.float32)
+    x = rng.random((1, k), dtype=np.float32)
+    return w.nbytes / _median_time(lambda: x @ w, runs)
 
 
-def memory_floor():
-    """The batch-1 forecast's weight reads and the latency floor they set."""
-    from cha_tf.complexity import forecast_weight_reads
+def latency_floor(matmul_flops=None):
+    """The batch-1 forecast's weight reads and multiply-adds, and the latency
+    floors they set: bytes over the read rate, FLOPs (with reused
+    convolutions) over the dense matmul rate of the same precision."""
+    from cha_tf.complexity import forecast_macs, forecast_weight_reads
     reads = forecast_weight_reads("h36m")
+    flops = 2 * forecast_macs("h36m", reuse_convolutions=True)
     bandwidth = read_bandwidth()
-    return {"read_bandwidth_gb_per_s": bandwidth / 1e9,
-            "forecast_weight_mb_fp32": 4 * reads / 1e6,
-            "memory_floor_b1_fp32_ms": 1e3 * 4 * reads / bandwidth,
-            "memory_floor_b1_bf16_ms": 1e3 * 2 * reads / bandwidth}
+    rates = matmul_flops or matmul_rates()
+    out = {"read_bandwidth_gb_per_s": bandwidth / 1e9,
+           "forecast_weight_mb_fp32": 4 * reads / 1e6,
+           "forecast_gflop": flops / 1e9,
+           "memory_floor_b1_fp32_ms": 1e3 * 4 * reads / bandwidth,
+           "memory_floor_b1_bf16_ms": 1e3 * 2 * reads / bandwidth,
+           "compute_floor_b1_fp32_ms": 1e3 * flops / rates["float32"],
+           "compute_floor_b1_bf16_ms": 1e3 * flops / rates["bfloat16"]}
+    for precision in ("fp32", "bf16"):
+        out[f"floor_b1_{precision}_ms"] = max(out[f"memory_floor_b1_{precision}_ms"],
+                                              out[f"compute_floor_b1_{precision}_ms"])
+    return out
 
 
 def train_throughput(encoder_type, batch, steps, precision="float32"):
@@ -144,7 +146,7 @@ def train_throughput(encoder_type, batch, steps, precision="float32"):
     return batch * steps / (time.perf_counter() - t)
 
 
-def latency(runs, precisions):
+def latency(runs, precisions, matmul_flops=None):
     import numpy as np
     import tensorflow as tf
 
@@ -157,7 +159,8 @@ def latency(runs, precisions):
     raw1 = np.zeros((1, 50, 99), "float32")
     raw1[..., list(H36M.used_dims)] = x1
     raw64 = np.repeat(raw1, 64, axis=0)
-    out = memory_floor()
+    out = latency_floor(matmul_flops)
+    out.update(latency_breakdown())
     for reuse in (False, True):
         model = CHA(reuse_convolutions=reuse)
         model.build((None, 50, 54))
@@ -182,6 +185,74 @@ def latency(runs, precisions):
                 t = _median_time(lambda: serve(seed=tf.constant(raw64))["prediction"].numpy(),
                                  max(3, runs // 5))
                 out[f"saved_model_{tag}_b64_forecasts_per_s"] = 64 / t
+    return out
+
+
+def latency_breakdown(runs=20, chain=24):
+    """Where a batch-1 fp32 XLA forecast spends its time, piece by piece.
+
+    Each piece is XLA-compiled alone at batch 1: the long encoder (50 frames,
+    once a forecast), the short encoder's first full window, and, per rollout
+    step, each H level's ``slide``, the output FC and the decoder. The
+    per-step pieces run ``chain`` times in one compiled function, each call
+    feeding the next (so none is hoisted), and are reported per call. Each
+    figure comes with its multiply-adds' rate (GFLOP/s) or weight read rate
+    (GB/s) where those bound it.
+    """
+    import numpy as np
+    import tensorflow as tf
+
+    from cha_tf import complexity
+    from cha_tf.model import CHA
+    model = CHA()
+    model.build((None, 50, 54))
+    encoder = model.short_encoder
+    rng = np.random.RandomState(0)
+    seed = tf.constant(rng.normal(size=(1, 50, 54)).astype("float32"))
+    window = seed[:, -model.short_window:]
+    weights = encoder.prepare_weights(training=False)
+    feature, levels = encoder.encode_window(window, weights)
+    level_inputs = (window,) + tuple(levels[:-1])
+
+    def timed(fn, *args):
+        compiled = tf.function(fn, jit_compile=True)
+        return 1e3 * _median_time(lambda: compiled(*args).numpy(), runs)
+
+    def chained(piece):  # ``piece(x)`` -> output; x nudged by the output
+        def fn(x):
+            for _ in range(chain):
+                y = piece(x)
+                x = x + 1e-3 * tf.cast(tf.reduce_mean(y), x.dtype)
+            return y
+        return fn
+
+    out = {"long_encoder_ms": timed(lambda x: model.long_encoder(x, training=False), seed),
+           "first_window_ms": timed(lambda w: encoder.encode_window(w, weights)[0], window)}
+    out["long_encoder_gflop_per_s"] = (2 * complexity.encoder_macs("chm", "h36m", 50)
+                                       / out["long_encoder_ms"] / 1e6)
+    a, b = 0, 1
+    left = (encoder.kernel_size - 1) // 2
+    right = encoder.kernel_size - 1 - left
+    layers = complexity.chm_layers("h36m", frames=model.short_window)
+    for i, level in enumerate(encoder.levels):
+        a, b = a + left, b + right
+        previous = levels[i]
+        ms = timed(chained(lambda x, l=level, p=previous, a=a, b=b, w=weights[i]:
+                           l.slide(p, x, a, b, w)), level_inputs[i]) / chain
+        name = f"step_h{i + 1}_slide"
+        out[f"{name}_ms"] = ms
+        rows = 2 * max(a, b)  # head and tail, stacked
+        out[f"{name}_gflop_per_s"] = 2 * rows * layers[i]["params"] / ms / 1e6
+    out["step_fc_ms"] = timed(chained(lambda x: encoder._feature(x, False, weights[3])),
+                              levels[-1]) / chain
+    out["step_fc_gb_per_s"] = 4 * layers[3]["params"] / out["step_fc_ms"] / 1e6
+    long_feature = model.long_encoder(seed, training=False)
+    out["step_decoder_ms"] = timed(chained(lambda f: model._decode(long_feature, f, window)),
+                                   feature) / chain
+    per_step = sum(v for k, v in out.items() if k.startswith("step_") and k.endswith("_ms"))
+    out["step_total_ms"] = per_step
+    out["pieces_forecast_ms"] = (out["long_encoder_ms"] + out["first_window_ms"]
+                                 + (model.horizon - 1) * per_step)
     return out
 
 
@@ -322,11 +393,12 @@ def main(argv):
         for k, v in train.items():
             print(f"{k}: {v:.3g}", flush=True)
     if "bandwidth" in only and "latency" not in only:
-        result["latency"] = memory_floor()
+        result["latency"] = latency_floor(result.get("matmul_flops"))
         for k, v in result["latency"].items():
             print(f"{k}: {v:.1f}", flush=True)
     if "latency" in only:
-        result["latency"] = latency(_LATENCY_RUNS.value, _PRECISIONS.value)
+        result["latency"] = latency(_LATENCY_RUNS.value, _PRECISIONS.value,
+                                    result.get("matmul_flops"))
         for k, v in result["latency"].items():
             print(f"{k}: {v:.1f}", flush=True)
     if "memory" in only:

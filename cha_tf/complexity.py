@@ -87,7 +87,7 @@ def forecast_mult_adds(skeleton="h36m", observed=50, window=20, horizon=25):
     return long_enc + horizon * (short_enc + decoder)
 
 
-def _encoder_macs(encoder_type, skeleton, frames, positions=None):
+def encoder_macs(encoder_type, skeleton, frames, positions=None):
     """Exact multiply-adds of one encoder over ``frames`` (``positions``: per H level,
     how many output frames are computed; all of them by default)."""
     d = len(get_skeleton(skeleton).used_dims)
@@ -111,8 +111,8 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     """
     d = len(get_skeleton(skeleton).used_dims)
     decoder = 2 * 256 * 256 + 256 * d
-    long_enc = _encoder_macs(encoder_type, skeleton, observed)
-    short_enc = _encoder_macs(encoder_type, skeleton, window)
+    long_enc = encoder_macs(encoder_type, skeleton, observed)
+    short_enc = encoder_macs(encoder_type, skeleton, window)
     if not (reuse_convolutions and encoder_type == "chm"):
         return long_enc + horizon * (short_enc + decoder)
     left = (kernel - 1) // 2
@@ -121,7 +121,7 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     for _ in range(3):
         a, b = a + left, b + right
         positions.append(window if a + b >= window else 2 * max(a, b))
-    slid = _encoder_macs("chm", skeleton, window, positions)
+    slid = encoder_macs("chm", skeleton, window, positions)
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 
 

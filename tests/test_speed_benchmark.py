@@ -27,3 +27,18 @@ def test_parse_thread_settings():
     speed = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(speed)
     assert speed.parse_thread_settings(["0:1", "1:2", "2:-1"]) == [(0, 1), (1, 2), (2, -1)]
+
+
+def test_bandwidth_only_prints_the_batch1_floors(tmp_path):
+    """--only=bandwidth: the forecast's weight reads and FLOPs against the measured rates."""
+    import json
+    out = tmp_path / "speed.json"
+    run_script(["benchmarks/speed.py", "--only=matmul,bandwidth", f"--output_json={out}"],
+               timeout=300)
+    r = json.load(open(out))["latency"]
+    assert r["forecast_weight_mb_fp32"] > 800 and r["forecast_gflop"] > 3
+    assert r["read_bandwidth_gb_per_s"] > 0
+    for p in ("fp32", "bf16"):
+        assert r[f"floor_b1_{p}_ms"] == max(r[f"memory_floor_b1_{p}_ms"],
+                                            r[f"compute_floor_b1_{p}_ms"])
+    assert abs(r["memory_floor_b1_bf16_ms"] * 2 - r["memory_floor_b1_fp32_ms"]) < 1e-6
