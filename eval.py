@@ -78,14 +78,15 @@ def main(argv):
         trained_on = config["flags"]["dataset"]
         stats = data_utils.NormStats.from_dict(stats_dict)
         predictor = keras_predictor(model)
-        source = os.path.basename(path)
+        source, dtype = os.path.basename(path), None
         if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
             origin = (config["pretrained"].get("source") or {}).get("checkpoint") or "weights"
-            source = f"{os.path.basename(origin)}, {config['pretrained']['dtype']}"
+            source, dtype = os.path.basename(origin), config["pretrained"]["dtype"]
         total = run_config.total_iterations(config, path)
         if total is not None and run_config.iterations_before(config):  # a warm start's weights
-            source = source.replace(",", f" = {total} it.,", 1) if "," in source \
-                else f"{source} = {total} it."
+            source += f" = {total} it."
+        if dtype:
+            source += f", {dtype}"
         model_name = f"CHA ({os.path.basename(os.path.normpath(_MODEL_DIR.value))}, {source})"
         print(f"loaded {path} ({trained_on}, {model.num_dims} dims)", flush=True)
     elif _SAVED_MODEL.value:
