@@ -230,12 +230,9 @@ def latency_breakdown(runs=20, chain=24):
            "first_window_ms": timed(lambda w: encoder.encode_window(w, weights)[0], window)}
     out["long_encoder_gflop_per_s"] = (2 * complexity.encoder_macs("chm", "h36m", 50)
                                        / out["long_encoder_ms"] / 1e6)
-    a, b = 0, 1
-    left = (encoder.kernel_size - 1) // 2
-    right = encoder.kernel_size - 1 - left
     layers = complexity.chm_layers("h36m", frames=model.short_window)
-    for i, level in enumerate(encoder.levels):
-        a, b = a + left, b + right
+    spans = complexity.slide_recompute_spans(encoder.kernel_size)
+    for i, (level, (a, b)) in enumerate(zip(encoder.levels, spans)):
         previous = levels[i]
         ms = timed(chained(lambda x, l=level, p=previous, a=a, b=b, w=weights[i]:
                            l.slide(p, x, a, b, w)), level_inputs[i]) / chain

@@ -99,6 +99,19 @@ def encoder_macs(encoder_type, skeleton, frames, positions=None):
     return (sum(l["params"] * p for l, p in zip(layers[:3], positions)) + layers[3]["params"])
 
 
+def slide_recompute_spans(kernel=5, levels=3):
+    """Per H level, ``(first, last)``: how many of a slid window's first and last
+    output positions ``HierarchicalEncoder.slide_window`` recomputes (the zero
+    padding of the first frames and the new last frame reach that far)."""
+    left = (kernel - 1) // 2
+    right = kernel - 1 - left
+    spans, a, b = [], 0, 1
+    for _ in range(levels):
+        a, b = a + left, b + right
+        spans.append((a, b))
+    return spans
+
+
 def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, horizon=25,
                   kernel=5, reuse_convolutions=False):
     """Exact multiply-adds of one CHA forecast as the Keras model computes it.
@@ -115,12 +128,8 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     short_enc = encoder_macs(encoder_type, skeleton, window)
     if not (reuse_convolutions and encoder_type == "chm"):
         return long_enc + horizon * (short_enc + decoder)
-    left = (kernel - 1) // 2
-    right = kernel - 1 - left
-    a, b, positions = 0, 1, []
-    for _ in range(3):
-        a, b = a + left, b + right
-        positions.append(window if a + b >= window else 2 * max(a, b))
+    positions = [window if a + b >= window else 2 * max(a, b)
+                 for a, b in slide_recompute_spans(kernel)]
     slid = encoder_macs("chm", skeleton, window, positions)
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 

@@ -43,3 +43,11 @@ def test_report_holds_the_weight_reads():
     r = report("h36m", with_keras=False)
     assert r["forecast_weight_reads"] == forecast_weight_reads("h36m")
     assert 7e6 * 25 < r["forecast_weight_reads"] < 8e6 * 26
+
+
+def test_slide_recompute_spans_match_the_encoder():
+    """The spans complexity counts are those slide_window recomputes (5, 9, 13 of 20)."""
+    from cha_tf.complexity import slide_recompute_spans
+    assert slide_recompute_spans(5) == [(2, 3), (4, 5), (6, 7)]
+    assert [a + b for a, b in slide_recompute_spans(5)] == [5, 9, 13]
+    assert slide_recompute_spans(3, levels=2) == [(1, 2), (2, 3)]

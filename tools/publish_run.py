@@ -107,10 +107,13 @@ def main(argv):
     if not os.path.isfile(os.path.join(model_dir, "config.json")):
         raise app.UsageError(f"--model_dir={model_dir} is not a train.py run (no config.json)")
     for other in _COMPARE.value:
-        if not (os.path.isfile(os.path.join(other, "metrics.jsonl"))
-                and any(os.path.isfile(os.path.join(other, n)) for n in ("config.json", "run.json"))):
-            raise app.UsageError(f"--compare={other} is neither a train.py run nor a published "
-                                 "results folder (metrics.jsonl with config.json or run.json)")
+        if not os.path.isfile(os.path.join(other, "metrics.jsonl")):
+            raise app.UsageError(f"--compare={other} has no metrics.jsonl (neither a train.py run "
+                                 "nor a published results folder)")
+        try:
+            _run_record(other)  # config.json or run.json
+        except app.UsageError as e:
+            raise app.UsageError(f"--compare={e}") from None
     if _PRETRAINED_DIR.value and os.path.exists(_PRETRAINED_DIR.value):
         raise app.UsageError(f"--pretrained_dir={_PRETRAINED_DIR.value} exists; pretrained folders "
                              "are never overwritten (remove it first)")
