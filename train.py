@@ -19,7 +19,17 @@ _DATA_DIR = flags.DEFINE_string(
     "data_dir", None, "The dataset's .zip archive or extracted folder (optional for synthetic).")
 _MODEL_DIR = flags.DEFINE_string(
     "model_dir", None, "Run directory: checkpoints, TensorBoard logs, config.json, stats.json.")
-_LR = flags.DEFINE_float("lr", 5e-5, "Adam learning rate (paper: 5e-5).")
+_LR = flags.DEFINE_float("lr", 5e-5, "Adam learning rate (paper: 5e-5); the start of --lr_schedule.")
+_LR_SCHEDULE = flags.DEFINE_enum(
+    "lr_schedule", "constant", ["constant", "cosine", "exponential"],
+    "constant (the paper) | cosine (--lr to --lr_final over --lr_decay_steps) | exponential "
+    "(--lr times --lr_decay_rate per --lr_decay_steps). Counted from this run's step 0: a warm "
+    "start begins the schedule again.")
+_LR_DECAY_STEPS = flags.DEFINE_integer(
+    "lr_decay_steps", 0, "Steps of the cosine decay / per --lr_decay_rate factor (0: --iterations).")
+_LR_FINAL = flags.DEFINE_float("lr_final", 0.0, "Learning rate the cosine schedule ends at.")
+_LR_DECAY_RATE = flags.DEFINE_float(
+    "lr_decay_rate", 0.95, "Factor per --lr_decay_steps of the exponential schedule.")
 _BATCH = flags.DEFINE_integer("batch", 16, "Global batch size, split across replicas (paper: 16).")
 _ITERATIONS = flags.DEFINE_integer("iterations", 20000, "Total training steps.")
 _ETA = flags.DEFINE_float("eta", 0.9, "D-loss decay eta of Eq. 11 (paper: 0.9).")
@@ -98,6 +108,12 @@ def _validate():
         errors.append(f"--lr={_LR.value} must be > 0")
     if not 0 < _ETA.value <= 1:
         errors.append(f"--eta={_ETA.value} must be in (0, 1]")
+    if _LR_DECAY_STEPS.value < 0:
+        errors.append(f"--lr_decay_steps={_LR_DECAY_STEPS.value} must be >= 0 (0: --iterations)")
+    if _LR_SCHEDULE.value == "cosine" and not 0 <= _LR_FINAL.value <= _LR.value:
+        errors.append(f"--lr_final={_LR_FINAL.value} must be in [0, --lr={_LR.value}]")
+    if _LR_SCHEDULE.value == "exponential" and not 0 < _LR_DECAY_RATE.value <= 1:
+        errors.append(f"--lr_decay_rate={_LR_DECAY_RATE.value} must be in (0, 1]")
     if _L2.value < 0:
         errors.append(f"--l2={_L2.value} must be >= 0")
     if not 0 <= _DROPOUT.value < 1:
@@ -181,7 +197,8 @@ def main(argv):
     import data_utils
     from cha_tf import run_config
     from cha_tf.model import CHA
-    from cha_tf.training import Trainer, TrainingDiverged, make_strategy, split_cpu_devices
+    from cha_tf.training import (Trainer, TrainingDiverged, learning_rate_schedule,
+                                 make_strategy, split_cpu_devices)
     from data_utils.windows import TrainWindowSampler
 
     split_cpu_devices(_NUM_CPU_DEVICES.value)
@@ -193,18 +210,21 @@ def main(argv):
 
     model_dir = os.path.abspath(_MODEL_DIR.value)
     flag_values = {f.name: f.value for f in FLAGS.get_key_flags_for_module(sys.argv[0])}
+    lr_schedule = run_config.lr_schedule_record(flag_values)
     config_path = os.path.join(model_dir, run_config.CONFIG_FILE)
     stats_path = os.path.join(model_dir, run_config.STATS_FILE)
     stats = None
     if os.path.isfile(config_path):
         previous = run_config.read_run_config(model_dir)
-        changed = [k for k in run_config.RESUME_KEYS
-                   if previous["flags"].get(k) != flag_values.get(k)]
+        before = dict(previous["flags"], lr_schedule=previous.get(
+            "lr_schedule", run_config.lr_schedule_record(previous["flags"])))
+        now = dict(flag_values, lr_schedule=lr_schedule)
+        changed = [k for k in run_config.RESUME_KEYS + ("lr_schedule",)
+                   if before.get(k) != now.get(k)]
         if changed:
             raise app.UsageError(
                 f"{model_dir} holds a run with different settings ("
-                + ", ".join(f"--{k}={previous['flags'].get(k)} there, {flag_values.get(k)} now"
-                            for k in changed)
+                + ", ".join(f"--{k}={before.get(k)} there, {now.get(k)} now" for k in changed)
                 + "); use a new --model_dir or the same flags to resume")
         stats = data_utils.NormStats.load(stats_path)
     elif _INIT_FROM.value:
@@ -239,7 +259,8 @@ def main(argv):
     if init_record is None and os.path.isfile(config_path):
         init_record = previous.get("init_from")
     trainer = Trainer(lambda: CHA(**model_kwargs), sampler, model_dir, init_weights=init_weights,
-                      learning_rate=_LR.value, batch_size=_BATCH.value,
+                      learning_rate=learning_rate_schedule(**lr_schedule),
+                      batch_size=_BATCH.value,
                       iterations=_ITERATIONS.value, checkpoint_every=_CHECKPOINT_EVERY.value,
                       eval_every=_EVAL_EVERY.value, log_every=_LOG_EVERY.value,
                       evaluate_fn=evaluate_fn, strategy=strategy, jit_compile=_JIT.value,
@@ -265,6 +286,7 @@ def main(argv):
             "tensorflow": tf.__version__, "keras": keras.__version__,
             "train_files": dataset.train_names, "missing_files": dataset.missing_files,
             "written": written, "init_from": init_record, "starts": starts,
+            "lr_schedule": lr_schedule,
             "replicas": strategy.num_replicas_in_sync})
     if init_weights is not None:
         print(f"warm start from {init_record['checkpoint']} (fresh optimizer, step 0)", flush=True)

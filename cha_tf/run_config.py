@@ -13,7 +13,7 @@ import subprocess
 import tempfile
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
-           "RESUME_KEYS", "load_run"]
+           "RESUME_KEYS", "load_run", "lr_schedule_record"]
 
 CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
@@ -21,6 +21,8 @@ STATS_FILE = "stats.json"
 RESUME_KEYS = ("dataset", "actions", "batch", "lr", "eta", "l2", "dropout", "seed",
                "distance", "short_window", "synthetic_seed", "filters", "feature_units",
                "decoder_units")
+# The learning-rate schedule must match too, compared as lr_schedule_record()
+# (so that --lr_decay_steps=0 means the same --iterations).
 # Flags that may change on resume (how, not what, is trained) are recorded in
 # config.json by each start: precision, rollout, threads, jit_compile.
 
@@ -32,6 +34,22 @@ def write_json_atomic(path, obj):
     with os.fdopen(fd, "w") as f:
         json.dump(obj, f, indent=2, sort_keys=True)
     os.replace(tmp, path)
+
+
+def lr_schedule_record(flags):
+    """The learning-rate schedule a run's flags (a dict) give, with only the
+    parameters that schedule uses and ``decay_steps`` 0 resolved to
+    ``iterations``: ``{"schedule", "lr"[, "decay_steps", "final_lr" | "decay_rate"]}``.
+    Records written before ``--lr_schedule`` existed read as ``constant``."""
+    schedule = flags.get("lr_schedule") or "constant"
+    record = {"schedule": schedule, "lr": flags.get("lr")}
+    if schedule != "constant":
+        record["decay_steps"] = int(flags.get("lr_decay_steps") or flags.get("iterations"))
+        if schedule == "cosine":
+            record["final_lr"] = float(flags.get("lr_final", 0.0))
+        else:
+            record["decay_rate"] = float(flags.get("lr_decay_rate", 0.95))
+    return record
 
 
 def read_run_config(model_dir):

@@ -27,7 +27,44 @@ from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest",
-           "split_cpu_devices", "set_threads", "resolve_threads"]
+           "split_cpu_devices", "set_threads", "resolve_threads", "LR_SCHEDULES",
+           "learning_rate_schedule"]
+
+LR_SCHEDULES = ("constant", "cosine", "exponential")
+
+
+def learning_rate_schedule(lr, schedule="constant", decay_steps=0, final_lr=0.0,
+                           decay_rate=0.95):
+    """Adam's learning rate at optimizer step ``t``: a float or a Keras schedule.
+
+    ``constant``: ``lr`` throughout (the paper, Sec. 4: 5e-5). ``cosine``: from
+    ``lr`` down to ``final_lr`` along half a cosine over ``decay_steps`` steps,
+    then ``final_lr``. ``exponential``: ``lr * decay_rate ** (t / decay_steps)``
+    (the smooth form of the seq2seq baselines' "x0.95 every N steps").
+    ``t`` is the optimizer's own step count, which checkpoints keep, so a
+    resumed run continues the schedule where it stopped; a warm start
+    (fresh optimizer) starts it again at ``lr``.
+    """
+    if schedule not in LR_SCHEDULES:
+        raise ValueError(f"unknown learning-rate schedule {schedule!r}; expected one of "
+                         f"{', '.join(LR_SCHEDULES)}")
+    if not lr > 0:
+        raise ValueError(f"the learning rate must be > 0, got {lr}")
+    if schedule == "constant":
+        return float(lr)
+    if decay_steps < 1:
+        raise ValueError(f"the {schedule} schedule needs decay_steps >= 1, got {decay_steps}")
+    if schedule == "cosine":
+        if not 0 <= final_lr <= lr:
+            raise ValueError(f"the cosine schedule's final learning rate must be in [0, {lr}], "
+                             f"got {final_lr}")
+        return keras.optimizers.schedules.CosineDecay(float(lr), int(decay_steps),
+                                                      alpha=float(final_lr) / float(lr))
+    if not 0 < decay_rate <= 1:
+        raise ValueError(f"the exponential schedule's decay rate must be in (0, 1], "
+                         f"got {decay_rate}")
+    return keras.optimizers.schedules.ExponentialDecay(float(lr), int(decay_steps),
+                                                       float(decay_rate))
 
 
 SMALL_MACHINE_CORES = 4
@@ -158,7 +195,9 @@ class Trainer:
       model_dir: checkpoints go to ``model_dir/checkpoints``, TensorBoard logs to
         ``model_dir/logs``, per-step metrics to ``model_dir/metrics.jsonl``.
       observed_frames: frames of each window given to the model.
-      learning_rate, batch_size, iterations: Adam, global batch, total steps.
+      learning_rate: Adam's learning rate, a float or a Keras schedule of the
+        optimizer step (``learning_rate_schedule``).
+      batch_size, iterations: global batch, total steps.
       checkpoint_every, eval_every, log_every: intervals in steps (0 = never).
       evaluate_fn: ``predictor -> result dict`` (``data_utils.evaluate``), run
         every ``eval_every`` steps and at the end.
@@ -306,6 +345,11 @@ class Trainer:
             assign_weights(self.model, self.init_weights, "the initial weights")
         return path
 
+    def current_learning_rate(self):
+        """The learning rate of the optimizer's next step (after its last one)."""
+        lr = self.optimizer.learning_rate
+        return float(lr.numpy() if hasattr(lr, "numpy") else lr)
+
     def save(self):
         path = self.manager.save(checkpoint_number=int(self.step.numpy()))
         return path
@@ -379,16 +423,19 @@ class Trainer:
                     if timed_from is not None and done > timed_from:
                         rate = (done - timed_from) * self.batch_size / (now - timed_t)
                     left = ((self.iterations - done) * self.batch_size / rate) if rate else None
+                    lr = self.current_learning_rate()
                     self.log(f"step {done}/{self.iterations}  loss {loss:.4f}  l2 {reg:.4f}  "
+                             f"lr {lr:.3g}  "
                              + (f"{rate:.1f} samples/s  ETA {_fmt(left)}" if rate else "warming up"))
                     if self.is_chief:
                         with open(metrics_path, "a") as f:
                             f.write(json.dumps({"step": done, "loss": loss, "l2": reg,
-                                                "samples_per_s": rate,
+                                                "lr": lr, "samples_per_s": rate,
                                                 "time": now}) + "\n")
                         with writer.as_default(step=done):
                             tf.summary.scalar("train/d_loss", loss)
                             tf.summary.scalar("train/l2", reg)
+                            tf.summary.scalar("train/learning_rate", lr)
                             if rate:
                                 tf.summary.scalar("train/samples_per_second", rate)
                 if self.checkpoint_every and done % self.checkpoint_every == 0:
