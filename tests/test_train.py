@@ -174,6 +174,10 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     (["--init_checkpoint=3"], "--init_checkpoint needs --init_from"),
     (["--init_from=/nonexistent/run"], "no config.json"),
     (["--inter_op_threads=-3"], "--inter_op_threads=-3 must be >= -1"),
+    (["--lr_schedule=cosine", "--lr_final=1"], "--lr_final=1.0 must be in [0, --lr=5e-05]"),
+    (["--lr_schedule=exponential", "--lr_decay_rate=0"], "--lr_decay_rate=0.0 must be in (0, 1]"),
+    (["--lr_schedule=linear"], "lr_schedule"),
+    (["--lr_decay_steps=-1"], "--lr_decay_steps=-1 must be >= 0"),
 ])
 def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
     d = str(tmp_path / "run")
@@ -324,3 +328,60 @@ def test_checkpoint_step():
     assert checkpoint_step("checkpoints/evaluated/ckpt-5.index") == 5
     assert checkpoint_step("pretrained/h36m/weights.npz") is None
     assert checkpoint_step("ckpt-latest") is None
+
+
+def test_learning_rate_schedules():
+    from cha_tf.training import learning_rate_schedule
+    assert learning_rate_schedule(5e-5) == 5e-5
+    cosine = learning_rate_schedule(1e-3, "cosine", decay_steps=10, final_lr=1e-4)
+    at = lambda s, t: float(s(t))  # noqa: E731
+    assert at(cosine, 0) == pytest.approx(1e-3)
+    assert at(cosine, 5) == pytest.approx(5.5e-4)  # half way down the half cosine
+    assert at(cosine, 10) == pytest.approx(1e-4) and at(cosine, 50) == pytest.approx(1e-4)
+    assert at(cosine, 2) > at(cosine, 3) > at(cosine, 8)
+    exponential = learning_rate_schedule(1e-3, "exponential", decay_steps=100, decay_rate=0.5)
+    assert at(exponential, 100) == pytest.approx(5e-4) and at(exponential, 50) == pytest.approx(
+        1e-3 * 0.5 ** 0.5)
+    for kwargs, message in ((dict(schedule="step"), "unknown"), (dict(schedule="cosine"),
+                            "decay_steps >= 1"), (dict(schedule="cosine", decay_steps=5,
+                            final_lr=1.0), r"\[0, 0.001\]"), (dict(schedule="exponential",
+                            decay_steps=5, decay_rate=1.5), r"\(0, 1\]")):
+        with pytest.raises(ValueError, match=message):
+            learning_rate_schedule(1e-3, **kwargs)
+
+
+def test_lr_schedule_record():
+    from cha_tf.run_config import lr_schedule_record
+    # Records from before --lr_schedule read as the constant rate they trained at.
+    assert lr_schedule_record({"lr": 5e-5, "iterations": 100}) == {"schedule": "constant",
+                                                                  "lr": 5e-5}
+    flags = {"lr": 1e-3, "iterations": 400, "lr_schedule": "cosine", "lr_decay_steps": 0,
+             "lr_final": 1e-5, "lr_decay_rate": 0.95}
+    assert lr_schedule_record(flags) == {"schedule": "cosine", "lr": 1e-3, "decay_steps": 400,
+                                         "final_lr": 1e-5}
+    assert lr_schedule_record(dict(flags, lr_schedule="exponential", lr_decay_steps=50)) == {
+        "schedule": "exponential", "lr": 1e-3, "decay_steps": 50, "decay_rate": 0.95}
+
+
+def test_cosine_schedule_resumes_where_it_stopped(tmp_path):
+    """A run stopped half way down a cosine and resumed ends where an uninterrupted run does;
+    resuming with another schedule is refused, and the log holds the rate of every step."""
+    common = ["--checkpoint_every=100", "--deterministic", "--seed=2", "--lr=1e-3",
+              "--lr_schedule=cosine", "--lr_decay_steps=8", "--lr_final=1e-4"] + TINY
+    full, part = str(tmp_path / "full"), str(tmp_path / "part")
+    run_script(["train.py", f"--model_dir={full}", "--iterations=8"] + common)
+    run_script(["train.py", f"--model_dir={part}", "--iterations=4"] + common)
+    refused = run_script(["train.py", f"--model_dir={part}", "--iterations=8"] + common
+                         + ["--lr_final=0"], check=False)
+    assert refused.returncode != 0 and "lr_schedule" in refused.stderr
+    assert "'final_lr': 0.0001" in refused.stderr and _latest(part).endswith("ckpt-4")
+    out = run_script(["train.py", f"--model_dir={part}", "--iterations=8"] + common).stdout
+    assert "resumed from" in out and "lr 0.0001 " in out
+    a, b = _weights(_latest(full)), _weights(_latest(part))
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    rates = [json.loads(l)["lr"] for l in open(os.path.join(part, "metrics.jsonl"))]
+    assert len(rates) == 8 and rates == sorted(rates, reverse=True)
+    assert rates[3] == pytest.approx(1e-4 + 0.9e-3 * 0.5 * (1 + np.cos(np.pi * 4 / 8)))
+    assert rates[-1] == pytest.approx(1e-4)
+    assert json.load(open(os.path.join(part, "config.json")))["lr_schedule"]["decay_steps"] == 8
