@@ -49,3 +49,53 @@ def test_bad_groups_are_clear_errors():
     layer = HierarchicalConv1D(groups=[[0, 7]], filters=2)
     with pytest.raises(ValueError, match="reads channel 7 but the input has 3"):
         layer(np.zeros((1, 5, 3), "float32"))
+
+
+
+def test_im2col_kernel_gradient_equals_the_convolutions():
+    """``_conv_valid`` (its kernel gradient one im2col product) has the value and the
+    input and kernel gradients of a plain 'valid' convolution, in float32 to 1e-5."""
+    import tensorflow as tf
+    from keras import ops
+    from cha_tf.layers import _conv_valid
+    rng = np.random.RandomState(3)
+    x = tf.constant(rng.normal(size=(3, 15, 7)).astype("float32"))
+    kernel = tf.constant(rng.normal(size=(5, 7, 6)).astype("float32"))
+    upstream = tf.constant(rng.normal(size=(3, 11, 6)).astype("float32"))
+
+    def value_and_gradients(conv):
+        with tf.GradientTape() as tape:
+            tape.watch([x, kernel])
+            y = conv(x, kernel)
+            loss = tf.reduce_sum(y * upstream)
+        return [y] + tape.gradient(loss, [x, kernel])
+
+    fast = value_and_gradients(_conv_valid)
+    plain = value_and_gradients(lambda a, b: ops.conv(a, b, strides=1, padding="valid"))
+    assert fast[0].shape == (3, 11, 6) and fast[1].shape == x.shape
+    for a, b in zip(fast, plain):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("groups", [[[0, 1, 2], [3, 4, 5, 6]], [[0, 2], [1, 3, 4]]])
+def test_bfloat16_training_gradients_match_plain_convolutions(groups):
+    """A bfloat16 layer in training (im2col kernel gradients) and at inference (plain
+    convolutions; no dropout here, so the same function) agree to bfloat16 rounding."""
+    import tensorflow as tf
+    layer = HierarchicalConv1D(groups=groups, filters=6, dropout=0.0, dtype="mixed_bfloat16")
+    x = tf.constant(np.random.RandomState(3).normal(size=(3, 11, 7)).astype("float32"))
+    layer(x)
+    upstream = tf.constant(np.random.RandomState(4).normal(size=(3, 11, 12)).astype("float32"))
+
+    def value_and_gradients(training):
+        with tf.GradientTape() as tape:
+            tape.watch(x)
+            y = tf.cast(layer(x, training=training), "float32")
+            loss = tf.reduce_sum(y * upstream)
+        return [y] + tape.gradient(loss, [x] + layer.trainable_weights)
+
+    fast, plain = value_and_gradients(True), value_and_gradients(False)
+    assert len(fast) == 2 + 2 * len(groups)
+    for a, b in zip(fast, plain):
+        a, b = np.asarray(tf.cast(a, "float32")), np.asarray(tf.cast(b, "float32"))
+        assert np.abs(a - b).max() <= 2e-2 * np.abs(b).max()
