@@ -74,6 +74,21 @@ def matmul_rates(n=2048, runs=10):
     return out
 
 
+def all_core_matmul_rates():
+    """``matmul_rates`` in a child process with TensorFlow's default thread pools
+    (every core for the one product): the machine's rate, which a process whose
+    pools were sized for training (one thread per op) cannot measure itself."""
+    with tempfile.TemporaryDirectory() as d:
+        out = os.path.join(d, "matmul.json")
+        cmd = [sys.executable, os.path.abspath(__file__), "--only=matmul", "--threads=0",
+               "--inter_op_threads=0", f"--output_json={out}"]
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if proc.returncode:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}")
+        with open(out) as f:
+            return json.load(f)["matmul_flops"]
+
+
 def read_bandwidth(megabytes=26, runs=30):
     """Bytes per second a matrix-vector product streams a ``megabytes`` float32 matrix.
 
@@ -357,10 +372,19 @@ def main(argv):
     result = {"machine": {"cpus": os.cpu_count(), "tensorflow": tf.__version__},
               "flags": {"train_steps": _TRAIN_STEPS.value, "precisions": _PRECISIONS.value,
                         "threads": intra_op, "inter_op_threads": inter_op}}
+    # With the training pools (one thread per op on small machines) a product
+    # here would run on one core: the machine's rate then comes from child
+    # processes with every core, before and after the training figures, and
+    # the better of the two counts (a shared VM's rate drifts over minutes).
+    matmul_in_children = "matmul" in only and intra_op != 0 and intra_op < (os.cpu_count() or 1)
     if "matmul" in only:
-        result["matmul_flops"] = matmul_rates()
+        measure = all_core_matmul_rates if matmul_in_children else matmul_rates
+        result["matmul_flops"] = measure()
+        if matmul_in_children:
+            result["matmul_flops_before"] = dict(result["matmul_flops"])
         print(f"matmul fp32 {result['matmul_flops']['float32'] / 1e9:.1f} GFLOP/s, "
-              f"bf16 {result['matmul_flops']['bfloat16'] / 1e9:.1f} GFLOP/s", flush=True)
+              f"bf16 {result['matmul_flops']['bfloat16'] / 1e9:.1f} GFLOP/s"
+              + (" (all cores, child process)" if matmul_in_children else ""), flush=True)
     if "train" in only:
         steps = _TRAIN_STEPS.value
         train = {}
@@ -384,6 +408,13 @@ def main(argv):
                                                      / train[f"cha_b{batch}"])
         flops_per_sample = 3 * 2 * forecast_macs("h36m")
         train["cha_train_flops_per_sample"] = flops_per_sample
+        if matmul_in_children:
+            result["matmul_flops_after"] = all_core_matmul_rates()
+            result["matmul_flops"] = {k: max(v, result["matmul_flops_after"][k])
+                                      for k, v in result["matmul_flops_before"].items()}
+            print(f"matmul after: fp32 {result['matmul_flops_after']['float32'] / 1e9:.1f} "
+                  f"GFLOP/s, bf16 {result['matmul_flops_after']['bfloat16'] / 1e9:.1f} GFLOP/s "
+                  "(all cores; fractions use the better of the two)", flush=True)
         if "matmul_flops" in result:
             add_fractions(train, result["matmul_flops"])
         result["train_samples_per_s"] = train

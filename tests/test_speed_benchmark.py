@@ -42,3 +42,21 @@ def test_bandwidth_only_prints_the_batch1_floors(tmp_path):
         assert r[f"floor_b1_{p}_ms"] == max(r[f"memory_floor_b1_{p}_ms"],
                                             r[f"compute_floor_b1_{p}_ms"])
     assert abs(r["memory_floor_b1_bf16_ms"] * 2 - r["memory_floor_b1_fp32_ms"]) < 1e-6
+
+
+def test_training_fractions_use_the_all_core_matmul_rate(tmp_path):
+    """Training pools of one thread per op would time the matmul on one core: the rate
+    comes from child processes with every core, before and after, and the better counts."""
+    import json
+    out = tmp_path / "speed.json"
+    run_script(["benchmarks/speed.py", "--only=matmul,train", "--threads=1",
+                "--inter_op_threads=2", "--precisions=float32", "--batches=2",
+                "--train_steps=1", "--skip_cem", f"--output_json={out}"], timeout=900)
+    r = json.load(open(out))
+    assert r["flags"]["threads"] == 1
+    before, after = r["matmul_flops_before"], r["matmul_flops_after"]
+    for dtype in ("float32", "bfloat16"):
+        assert r["matmul_flops"][dtype] == max(before[dtype], after[dtype]) > 0
+    train = r["train_samples_per_s"]
+    assert train["cha_b2_fraction_of_float32_matmul"] == (
+        train["cha_b2"] * train["cha_train_flops_per_sample"] / r["matmul_flops"]["float32"])
