@@ -25,6 +25,10 @@ _BASELINE = flags.DEFINE_enum("baseline", None, ["zero_velocity"],
                               "Score a baseline instead of a model.")
 _MODEL_DIR = flags.DEFINE_string("model_dir", None, "A train.py run directory.")
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Step N of the run (default latest).")
+_PRECISION = flags.DEFINE_enum(
+    "precision", None, ["float32", "mixed_bfloat16"],
+    "Compute precision of --model_dir's model (default: the one it was trained or published "
+    "in); e.g. float32 for weights trained with --precision=mixed_bfloat16.")
 _SAVED_MODEL = flags.DEFINE_string("saved_model", None, "An exported EXPORT_DIR/VERSION.")
 _ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actions.")
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the result JSON here.")
@@ -57,6 +61,9 @@ def main(argv):
                              + (f" (got {', '.join(sources)})" if sources else ""))
     if _CHECKPOINT.value and not _MODEL_DIR.value:
         raise app.UsageError("--checkpoint needs --model_dir")
+    if _PRECISION.value and not _MODEL_DIR.value:
+        raise app.UsageError("--precision needs --model_dir (a SavedModel has its precision "
+                             "built in: export it with --precision)")
     if _BASELINE.value and not _DATASET.value:
         raise app.UsageError("--baseline needs --dataset")
 
@@ -71,8 +78,9 @@ def main(argv):
         from cha_tf import run_config
         from cha_tf.predictors import keras_predictor
         try:
-            model, stats_dict, config, path = run_config.load_run(_MODEL_DIR.value,
-                                                                  _CHECKPOINT.value)
+            overrides = {"precision": _PRECISION.value} if _PRECISION.value else None
+            model, stats_dict, config, path = run_config.load_run(
+                _MODEL_DIR.value, _CHECKPOINT.value, model_overrides=overrides)
         except (FileNotFoundError, ValueError) as e:
             raise app.UsageError(f"--model_dir={_MODEL_DIR.value}: {e}") from None
         trained_on = config["flags"]["dataset"]
@@ -87,6 +95,8 @@ def main(argv):
             source += f" = {total} it."
         if dtype:
             source += f", {dtype}"
+        if model.precision != "float32":
+            source += f", {model.precision} compute"
         model_name = f"CHA ({os.path.basename(os.path.normpath(_MODEL_DIR.value))}, {source})"
         print(f"loaded {path} ({trained_on}, {model.num_dims} dims)", flush=True)
     elif _SAVED_MODEL.value:

@@ -35,8 +35,14 @@ def weight_key(variable):
     return variable.path.split("/", 1)[1]
 
 
-def save_pretrained(model, stats, config, output_dir, dtype="float16", source=None):
+def save_pretrained(model, stats, config, output_dir, dtype="float16", source=None,
+                    precision=None):
     """Write ``model``'s weights (as ``dtype``), ``config`` and ``stats`` to ``output_dir``.
+
+    ``precision``: the compute precision the folder's model runs in
+    (``"float32"`` / ``"mixed_bfloat16"``; None: the run's own). Weights trained
+    in bfloat16 are float32 variables, so a folder may serve them in float32;
+    the training precision is kept as ``pretrained.trained_precision``.
 
     Refuses an existing ``output_dir`` (nothing is overwritten) and writes
     through a temporary folder, so a failure leaves nothing behind.
@@ -56,8 +62,16 @@ def save_pretrained(model, stats, config, output_dir, dtype="float16", source=No
     tmp = tempfile.mkdtemp(prefix=".pretrained-", dir=parent)
     try:
         np.savez_compressed(os.path.join(tmp, WEIGHTS_FILE), **arrays)
-        config = dict(config, model=model.get_config(), pretrained={
-            "dtype": dtype, "source": source, "num_weights": len(arrays)})
+        model_config = model.get_config()
+        trained_precision = model_config.get("precision")
+        if precision is not None:
+            if precision not in ("float32", "mixed_bfloat16"):
+                raise ValueError(f"precision must be 'float32' or 'mixed_bfloat16', got "
+                                 f"{precision!r}")
+            model_config["precision"] = precision
+        config = dict(config, model=model_config, pretrained={
+            "dtype": dtype, "source": source, "num_weights": len(arrays),
+            "trained_precision": trained_precision})
         run_config.write_json_atomic(os.path.join(tmp, run_config.CONFIG_FILE), config)
         run_config.write_json_atomic(os.path.join(tmp, run_config.STATS_FILE), stats)
         for name in os.listdir(tmp):
@@ -104,7 +118,8 @@ def main(argv):
     model, stats, config, path = run_config.load_run(FLAGS.model_dir, FLAGS.checkpoint)
     out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype,
                           source={"checkpoint": os.path.relpath(path),
-                                  "git_commit": config.get("git_commit")})
+                                  "git_commit": config.get("git_commit")},
+                          precision=FLAGS.precision)
     size = os.path.getsize(os.path.join(out, WEIGHTS_FILE)) / 2 ** 20
     print(f"wrote {out} ({size:.1f} MB of {FLAGS.dtype} weights from {path})")
     return 0
@@ -116,5 +131,7 @@ if __name__ == "__main__":
     flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
     flags.DEFINE_string("output_dir", None, "The pretrained folder to create.")
     flags.DEFINE_enum("dtype", "float16", ["float16", "float32"], "Stored weight precision.")
+    flags.DEFINE_enum("precision", None, ["float32", "mixed_bfloat16"],
+                      "Compute precision of the folder's model (default: the run's own).")
     FLAGS = flags.FLAGS
     app.run(main)

@@ -73,3 +73,29 @@ def test_pretrained_weights_reproduce_published_results(result_file):
     zero_velocity = want["baselines"]["zero_velocity"]["average"]["mean"] if "baselines" in want else None
     if zero_velocity and name == "h36m":  # the first target of #9
         assert all(a < b for a, b in zip(want["average"]["mean"], zero_velocity))
+
+
+def test_pretrained_folder_and_eval_choose_the_compute_precision(tiny_run, tmp_path):
+    """A folder can serve its weights in another precision than they trained in
+    (bf16-trained weights in float32, say), and eval.py --precision overrides either."""
+    from cha_tf import run_config
+    out = str(tmp_path / "pre_bf16")
+    run_script(["-m", "cha_tf.pretrained", f"--model_dir={tiny_run}", f"--output_dir={out}",
+                "--precision=mixed_bfloat16"])
+    config = run_config.read_run_config(out)
+    assert config["model"]["precision"] == "mixed_bfloat16"
+    assert config["pretrained"]["trained_precision"] == "float32"
+    model, _, _, _ = run_config.load_run(out)
+    assert model.precision == "mixed_bfloat16"
+    results = {}
+    for flags in ([], ["--precision=float32"]):
+        j = str(tmp_path / f"e{len(flags)}.json")
+        run_script(["eval.py", f"--model_dir={out}", f"--output_json={j}"] + flags)
+        results[len(flags)] = json.load(open(j))
+    assert results[0]["model"].endswith(", float16, mixed_bfloat16 compute)")
+    assert results[1]["model"].endswith(", float16)")
+    bf16, fp32 = results[0]["average"]["mean"], results[1]["average"]["mean"]
+    assert bf16 != fp32 and np.allclose(bf16, fp32, atol=0.05)
+    bad = run_script(["eval.py", "--baseline=zero_velocity", "--dataset=synthetic",
+                      "--precision=float32"], check=False)
+    assert bad.returncode != 0 and "--precision needs --model_dir" in bad.stderr

@@ -23,6 +23,7 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     assert record["published_from"].endswith("pretrained")
     assert "float16" in record["model"] and len(record["average_srnn8"]) == 8
     assert record["init_from"] is None and record["command"].startswith("train.py")
+    assert record["eval_precision"] == "float32"  # the run's own
     assert {"weights.npz", "eval_srnn8.json", "eval_srnn8.md"} <= set(os.listdir(pre))
     assert (json.load(open(os.path.join(pre, "eval_srnn8.json")))["average"]
             == json.load(open(os.path.join(out, "eval_srnn8.json")))["average"])
@@ -34,10 +35,14 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     assert proc.returncode != 0 and "never overwritten" in proc.stderr
     assert open(os.path.join(out, "run.json")).read() == before
 
-    # Republishing another checkpoint replaces the folder as a whole.
-    run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={out}"])
+    # Republishing another checkpoint replaces the folder as a whole; --precision
+    # reaches eval.py.
+    run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={out}",
+                "--precision=mixed_bfloat16"])
     record = json.load(open(os.path.join(out, "run.json")))
-    assert record["iterations"] == 12 and "float16" not in record["model"]
+    assert record["iterations"] == 12 and ", float16" not in record["model"]
+    assert record["eval_precision"] == "mixed_bfloat16"
+    assert record["model"].endswith("mixed_bfloat16 compute)")
     assert sorted(os.listdir(tmp_path)) == ["pretrained", "results"]
 
 

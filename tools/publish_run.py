@@ -48,6 +48,10 @@ _PRETRAINED_DIR = flags.DEFINE_string(
 _COMPARE = flags.DEFINE_list("compare", [], "Other run directories (or published results "
                               "folders, with their logs and run.json) drawn in the curves.")
 _PLOT_ACTIONS = flags.DEFINE_string("plot_actions", "walking", "Actions eval.py draws.")
+_PRECISION = flags.DEFINE_enum(
+    "precision", None, ["float32", "mixed_bfloat16"],
+    "Compute precision of the published numbers and of the pretrained folder's model "
+    "(default: the run's own; float32 for a bf16-trained run's weights at full precision).")
 # Gaps between logged steps longer than this are pauses (stopped sessions), not compute.
 _PAUSE_S = 600
 
@@ -136,9 +140,10 @@ def main(argv):
             raise app.UsageError(f"--model_dir={model_dir} has no checkpoint in {ckpt_dir}")
         step = str(run_config.checkpoint_step(ckpt_path))
     source, created = model_dir, None
+    precision = [f"--precision={_PRECISION.value}"] if _PRECISION.value else []
     if _PRETRAINED_DIR.value:
         _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}", f"--checkpoint={step}",
-              f"--output_dir={_PRETRAINED_DIR.value}"])
+              f"--output_dir={_PRETRAINED_DIR.value}"] + precision)
         source = created = os.path.abspath(_PRETRAINED_DIR.value)
 
     output = os.path.abspath(_OUTPUT_DIR.value)
@@ -153,7 +158,8 @@ def main(argv):
             data = [f"--data_dir={_DATA_DIR.value}"] if _DATA_DIR.value else []
             text = _run(["eval.py", f"--model_dir={source}", f"--protocol={protocol}"] + data
                         + [f"--output_json={tmp}/eval_{protocol}.json",
-                           f"--output_md={tmp}/eval_{protocol}.md"] + ckpt_flag + extra)
+                           f"--output_md={tmp}/eval_{protocol}.md"] + ckpt_flag + extra
+                        + precision)
             if protocol == "srnn8":
                 with open(os.path.join(tmp, "eval_srnn8.txt"), "w") as f:
                     f.write(text)
@@ -180,6 +186,9 @@ def main(argv):
                                     f"under {_PAUSE_S} s (pauses between sessions left out)",
             "published_from": os.path.relpath(source, ROOT),
             "model": result["model"],
+            "eval_precision": _PRECISION.value or (
+                json.load(open(os.path.join(source, "config.json")))["model"].get(
+                    "precision", "float32")),
             "average_srnn8": result["average"]["mean"],
             "average_srnn8_zero_velocity": zero_velocity,
             "average_256": json.load(open(os.path.join(tmp, "eval_256.json")))["average"]["mean"],
