@@ -89,6 +89,12 @@ def all_core_matmul_rates():
             return json.load(f)["matmul_flops"]
 
 
+def better_rates(before, after):
+    """Per dtype, the better of two matmul rates: a shared VM's rate drifts over
+    minutes, so fractions against the better one do not flatter."""
+    return {k: max(before[k], after[k]) for k in before}
+
+
 def read_bandwidth(megabytes=26, runs=30):
     """Bytes per second a matrix-vector product streams a ``megabytes`` float32 matrix.
 
@@ -410,8 +416,8 @@ def main(argv):
         train["cha_train_flops_per_sample"] = flops_per_sample
         if matmul_in_children:
             result["matmul_flops_after"] = all_core_matmul_rates()
-            result["matmul_flops"] = {k: max(v, result["matmul_flops_after"][k])
-                                      for k, v in result["matmul_flops_before"].items()}
+            result["matmul_flops"] = better_rates(result["matmul_flops_before"],
+                                                  result["matmul_flops_after"])
             print(f"matmul after: fp32 {result['matmul_flops_after']['float32'] / 1e9:.1f} "
                   f"GFLOP/s, bf16 {result['matmul_flops_after']['bfloat16'] / 1e9:.1f} GFLOP/s "
                   "(all cores; fractions use the better of the two)", flush=True)
@@ -458,9 +464,8 @@ def main_thread_settings(settings):
     # A shared VM's rate drifts over minutes: the machine's rate is the better
     # of the two measurements around the children, so no fraction flatters.
     result["matmul_flops_after"] = matmul_rates()
-    result["matmul_flops"] = {k: max(result["matmul_flops_before"][k],
-                                     result["matmul_flops_after"][k])
-                              for k in result["matmul_flops_before"]}
+    result["matmul_flops"] = better_rates(result["matmul_flops_before"],
+                                          result["matmul_flops_after"])
     print(f"matmul, all cores, after: fp32 {result['matmul_flops_after']['float32'] / 1e9:.1f} "
           f"GFLOP/s, bf16 {result['matmul_flops_after']['bfloat16'] / 1e9:.1f} GFLOP/s",
           flush=True)

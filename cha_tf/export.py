@@ -195,7 +195,8 @@ if __name__ == "__main__":
     flags.DEFINE_string("export_dir", None, "Export base folder (TF Serving's model base path).")
     flags.DEFINE_integer("version", None, "Version number (default: next free integer).")
     flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
-    flags.DEFINE_enum("precision", None, ["float32", "mixed_bfloat16"],
+    from cha_tf.model import PRECISIONS
+    flags.DEFINE_enum("precision", None, list(PRECISIONS),
                       "Compute precision of the served graph (default: the run's).")
     flags.DEFINE_bool("jit_compile", False, "XLA-compile the forecast in the served graph.")
     FLAGS = flags.FLAGS

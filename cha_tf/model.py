@@ -8,7 +8,10 @@ from cha_tf.encoder import HierarchicalEncoder
 from cha_tf.losses import d_loss, l2_penalty
 from cha_tf.skeleton import build_hierarchy, get_skeleton
 
-__all__ = ["CHA"]
+__all__ = ["CHA", "PRECISIONS"]
+
+# Compute precisions of the model (``CHA(precision=...)``).
+PRECISIONS = ("float32", "mixed_bfloat16")
 
 
 @keras.saving.register_keras_serializable(package="cha_tf")
@@ -69,7 +72,7 @@ class CHA(keras.Model):
         # under a global mixed policy; `precision` sets its sub-layers' policy.
         kwargs.pop("dtype", None)
         super().__init__(dtype="float32", **kwargs)
-        if precision not in ("float32", "mixed_bfloat16"):
+        if precision not in PRECISIONS:
             raise ValueError(
                 f"precision must be 'float32' or 'mixed_bfloat16', got {precision!r}")
         self.precision = precision

@@ -65,7 +65,8 @@ def save_pretrained(model, stats, config, output_dir, dtype="float16", source=No
         model_config = model.get_config()
         trained_precision = model_config.get("precision")
         if precision is not None:
-            if precision not in ("float32", "mixed_bfloat16"):
+            from cha_tf.model import PRECISIONS
+            if precision not in PRECISIONS:
                 raise ValueError(f"precision must be 'float32' or 'mixed_bfloat16', got "
                                  f"{precision!r}")
             model_config["precision"] = precision
@@ -131,7 +132,8 @@ if __name__ == "__main__":
     flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
     flags.DEFINE_string("output_dir", None, "The pretrained folder to create.")
     flags.DEFINE_enum("dtype", "float16", ["float16", "float32"], "Stored weight precision.")
-    flags.DEFINE_enum("precision", None, ["float32", "mixed_bfloat16"],
+    from cha_tf.model import PRECISIONS
+    flags.DEFINE_enum("precision", None, list(PRECISIONS),
                       "Compute precision of the folder's model (default: the run's own).")
     FLAGS = flags.FLAGS
     app.run(main)

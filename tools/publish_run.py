@@ -186,9 +186,8 @@ def main(argv):
                                     f"under {_PAUSE_S} s (pauses between sessions left out)",
             "published_from": os.path.relpath(source, ROOT),
             "model": result["model"],
-            "eval_precision": _PRECISION.value or (
-                json.load(open(os.path.join(source, "config.json")))["model"].get(
-                    "precision", "float32")),
+            # Without --precision the pretrained folder keeps the run's.
+            "eval_precision": _PRECISION.value or config["model"].get("precision", "float32"),
             "average_srnn8": result["average"]["mean"],
             "average_srnn8_zero_velocity": zero_velocity,
             "average_256": json.load(open(os.path.join(tmp, "eval_256.json")))["average"]["mean"],
