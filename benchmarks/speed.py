@@ -1,7 +1,7 @@
 """Speed benchmark: training throughput, matmul roofline, forecast latency, memory.
 
   python benchmarks/speed.py --output_json=speed.json [--train_steps=10] [--skip_cem]
-      [--only=matmul,train,latency,bandwidth,memory] [--precisions=float32,mixed_bfloat16]
+      [--only=matmul,train,latency,bandwidth,memory,frozen] [--precisions=float32,mixed_bfloat16]
       [--batches=16,64] [--threads=N] [--inter_op_threads=N] [--thread_settings=0:1,1:2]
 
 Everything is measured in one run on the same machine, so the ratios printed are
@@ -33,7 +33,8 @@ _TRAIN_STEPS = flags.DEFINE_integer("train_steps", 10, "Timed training steps per
 _LATENCY_RUNS = flags.DEFINE_integer("latency_runs", 30, "Timed forecasts per latency figure.")
 _SKIP_CEM = flags.DEFINE_bool("skip_cem", False, "Skip the (slow, 177 M-parameter) CEM model.")
 _ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, latency (includes bandwidth), "
-                         "bandwidth, memory.")
+                         "bandwidth, memory (the default: all of these), frozen (not by "
+                         "default: batch-1 forecasts with the weights frozen into the graph).")
 _PRECISIONS = flags.DEFINE_list("precisions", ["float32", "mixed_bfloat16"],
                                 "CHA precisions to time (training and latency).")
 _BATCHES = flags.DEFINE_list("batches", ["16", "64"], "CHA training batch sizes to time.")
@@ -274,6 +275,45 @@ def latency_breakdown(runs=20, chain=24):
     return out
 
 
+def frozen_latency(runs, precisions, implementations=("fused", "per_node")):
+    """Batch-1 forecast with the weights frozen into the graph as constants.
+
+    oneDNN keeps the reordered (packed) weights of a constant-weight fused
+    product or convolution across calls, which a graph reading variables
+    cannot; this times, per precision and inference implementation of the H
+    levels, the same forecast as a ``tf.function`` reading variables, as that
+    function frozen (``convert_variables_to_constants_v2``) and XLA-compiled,
+    and the largest difference of the frozen forecast from the Keras call.
+    """
+    import numpy as np
+    import tensorflow as tf
+    from tensorflow.python.framework.convert_to_constants import (
+        convert_variables_to_constants_v2)
+
+    from cha_tf.model import CHA
+    x1 = tf.constant(np.random.RandomState(0).normal(size=(1, 50, 54)).astype("float32"))
+    out = {}
+    for precision in precisions:
+        for impl in implementations:
+            model = CHA(precision=precision)
+            model.build((None, 50, 54))
+            for encoder in (model.long_encoder, model.short_encoder):
+                for level in encoder.levels:
+                    level.inference_implementation = impl
+            reference = model(x1, training=False).numpy()
+            forward = tf.function(lambda x, m=model: m(x, training=False),
+                                  input_signature=[tf.TensorSpec([None, 50, 54], tf.float32)])
+            frozen = convert_variables_to_constants_v2(forward.get_concrete_function())
+            xla = tf.function(lambda x, m=model: m(x, training=False), jit_compile=True)
+            tag = f"{precision}_{impl}"
+            out[f"tf_function_{tag}_b1_ms"] = 1e3 * _median_time(lambda: forward(x1).numpy(), runs)
+            out[f"frozen_{tag}_b1_ms"] = 1e3 * _median_time(lambda: frozen(x1)[0].numpy(), runs)
+            out[f"xla_{tag}_b1_ms"] = 1e3 * _median_time(lambda: xla(x1).numpy(), runs)
+            out[f"frozen_{tag}_max_abs_diff"] = float(
+                np.abs(frozen(x1)[0].numpy() - reference).max())
+    return out
+
+
 def training_run_memory(iterations=20):
     """Peak RSS of a real `train.py` run (synthetic data, full model, default flags).
 
@@ -362,8 +402,15 @@ def add_fractions(train, matmul, infix="_of_"):
                     train[f"{key}_b{batch}"] * per_sample / matmul[dtype])
 
 
+ONLY_CHOICES = ("matmul", "train", "latency", "bandwidth", "memory", "frozen")
+
+
 def main(argv):
     del argv
+    unknown = sorted(set(_ONLY.value) - set(ONLY_CHOICES))
+    if unknown:
+        raise app.UsageError(f"--only: unknown {', '.join(unknown)}; choose from "
+                             f"{', '.join(ONLY_CHOICES)}")
     settings = parse_thread_settings(_THREAD_SETTINGS.value)
     if settings:
         return main_thread_settings(settings)
@@ -435,6 +482,10 @@ def main(argv):
                                     result.get("matmul_flops"))
         for k, v in result["latency"].items():
             print(f"{k}: {v:.1f}", flush=True)
+    if "frozen" in only:
+        result["frozen"] = frozen_latency(_LATENCY_RUNS.value, _PRECISIONS.value)
+        for k, v in result["frozen"].items():
+            print(f"{k}: {v:.3g}", flush=True)
     if "memory" in only:
         result["memory"] = training_run_memory()
         print(f"train.py peak RSS {result['memory']['train_py_peak_rss_mb']:.0f} MB", flush=True)

@@ -178,9 +178,11 @@ def plot_training_curves(path, runs, horizons_ms=(80, 400, 1000), zero_velocity=
     ax_err.set_ylabel("average Euler-angle error")
     for ax in (ax_loss, ax_err):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+    ax_loss.legend(fontsize=7)
+    # Below the axes: inside, the error legend hid the curves it sat on.
+    ax_err.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
     return path

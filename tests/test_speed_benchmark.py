@@ -10,6 +10,7 @@ from conftest import run_script
     (["--thread_settings=2"], "'2' is not INTRA:INTER"),
     (["--thread_settings=-1:2"], "INTRA must be >= 0"),
     (["--thread_settings=1:2", "--only=memory"], "compares matmul, train and latency only"),
+    (["--only=matmul,latncy"], "--only: unknown latncy"),
 ])
 def test_bad_thread_settings_are_usage_errors(flags, message):
     proc = run_script(["benchmarks/speed.py"] + flags, check=False, timeout=120)
@@ -60,3 +61,18 @@ def test_training_fractions_use_the_all_core_matmul_rate(tmp_path):
     train = r["train_samples_per_s"]
     assert train["cha_b2_fraction_of_float32_matmul"] == (
         train["cha_b2"] * train["cha_train_flops_per_sample"] / r["matmul_flops"]["float32"])
+
+
+def test_frozen_forecast_computes_the_same_function(tmp_path):
+    """--only=frozen: the forecast with constant weights equals the Keras call in float32
+    (it only changes how oneDNN holds the weights) and is timed beside the variable and
+    XLA graphs, for both inference implementations of the H levels."""
+    import json
+    out = tmp_path / "speed.json"
+    run_script(["benchmarks/speed.py", "--only=frozen", "--precisions=float32",
+                "--latency_runs=1", f"--output_json={out}"], timeout=900)
+    r = json.load(open(out))["frozen"]
+    for impl in ("fused", "per_node"):
+        assert r[f"frozen_float32_{impl}_max_abs_diff"] < 1e-5
+        for graph in ("tf_function", "frozen", "xla"):
+            assert r[f"{graph}_float32_{impl}_b1_ms"] > 0
