@@ -90,6 +90,9 @@ def main(argv):
         if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
             origin = (config["pretrained"].get("source") or {}).get("checkpoint") or "weights"
             source, dtype = os.path.basename(origin), config["pretrained"]["dtype"]
+            averaged = (config["pretrained"].get("source") or {}).get("averaged_checkpoints")
+            if averaged:  # python -m cha_tf.pretrained --checkpoint=A,B,...
+                source = f"mean of {len(averaged)} checkpoints up to {source}"
         total = run_config.total_iterations(config, path)
         if total is not None and run_config.iterations_before(config):  # a warm start's weights
             source += f" = {total} it."

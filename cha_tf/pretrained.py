@@ -2,6 +2,8 @@
 
   python -m cha_tf.pretrained --model_dir=runs/h36m_paper --checkpoint=1000 \\
       --output_dir=pretrained/h36m
+  python -m cha_tf.pretrained --model_dir=runs/h36m_swa --checkpoint=2000,2500,3000 \\
+      --output_dir=pretrained/h36m_swa      # the mean of three checkpoints' weights
 
 A pretrained folder holds ``weights.npz`` (one float16 array per variable,
 keyed by its path inside the model), the run's ``config.json`` and
@@ -20,7 +22,7 @@ import tempfile
 import numpy as np
 
 __all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights", "assign_weights",
-           "weight_key"]
+           "weight_key", "average_checkpoints"]
 
 WEIGHTS_FILE = "weights.npz"
 
@@ -109,6 +111,44 @@ def load_weights(model, path):
     assign_weights(model, stored, file)
 
 
+def average_checkpoints(model_dir, steps, model_overrides=None):
+    """A run's weights averaged uniformly over the checkpoints at ``steps``.
+
+    Stochastic weight averaging (Izmailov et al., "Averaging weights leads to
+    wider optima and better generalization", UAI 2018): the mean of the weights
+    a run passes through at a constant (or cycling) learning rate, in place of
+    its last point. Each step must have a kept checkpoint (a recent one or an
+    evaluated one, ``run_config.checkpoint_path``); the sums are kept in
+    float64.
+
+    Returns ``(model, stats_dict, config, checkpoint_paths)`` like
+    ``run_config.load_run``, the model holding the mean weights.
+    """
+    import tensorflow as tf
+
+    from cha_tf import run_config
+    if is_pretrained(model_dir):
+        raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); averaging "
+                         "needs a train.py run directory")
+    steps = [int(s) for s in steps]
+    if len(steps) < 2:
+        raise ValueError(f"averaging needs at least two checkpoint steps, got {steps}")
+    repeated = sorted({s for s in steps if steps.count(s) > 1})
+    if repeated:
+        raise ValueError(f"checkpoint steps {repeated} are listed more than once")
+    paths = [run_config.checkpoint_path(model_dir, s) for s in steps]
+    model, stats, config, _ = run_config.load_run(model_dir, paths[0], model_overrides)
+    sums = {weight_key(v): np.asarray(v.numpy(), np.float64) for v in model.weights}
+    restorer = tf.train.Checkpoint(model=model)
+    for path in paths[1:]:
+        restorer.restore(path).expect_partial().assert_existing_objects_matched()
+        for v in model.weights:
+            sums[weight_key(v)] += np.asarray(v.numpy(), np.float64)
+    assign_weights(model, {k: total / len(paths) for k, total in sums.items()},
+                   f"the mean of {len(paths)} checkpoints of {model_dir}")
+    return model, stats, config, paths
+
+
 def main(argv):
     from absl import app
     if len(argv) > 1:
@@ -116,20 +156,37 @@ def main(argv):
     if not FLAGS.model_dir or not FLAGS.output_dir:
         raise app.UsageError("--model_dir and --output_dir are required")
     from cha_tf import run_config
-    model, stats, config, path = run_config.load_run(FLAGS.model_dir, FLAGS.checkpoint)
-    out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype,
-                          source={"checkpoint": os.path.relpath(path),
-                                  "git_commit": config.get("git_commit")},
+    steps = [s.strip() for s in (FLAGS.checkpoint or "").split(",") if s.strip()]
+    if len(steps) > 1:
+        for s in steps:
+            if not s.isdigit():
+                raise app.UsageError(f"--checkpoint={FLAGS.checkpoint}: {s!r} is not a step "
+                                     "number (a list of steps is averaged)")
+        try:
+            model, stats, config, paths = average_checkpoints(FLAGS.model_dir, steps)
+        except (FileNotFoundError, ValueError) as e:
+            raise app.UsageError(f"--checkpoint={FLAGS.checkpoint}: {e}") from None
+        last = paths[max(range(len(steps)), key=lambda i: int(steps[i]))]
+        source = {"checkpoint": os.path.relpath(last),
+                  "averaged_checkpoints": [os.path.relpath(p) for p in paths],
+                  "git_commit": config.get("git_commit")}
+        origin = f"the mean of {len(paths)} checkpoints (steps {', '.join(steps)})"
+    else:
+        model, stats, config, path = run_config.load_run(FLAGS.model_dir, FLAGS.checkpoint)
+        source = {"checkpoint": os.path.relpath(path), "git_commit": config.get("git_commit")}
+        origin = path
+    out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype, source=source,
                           precision=FLAGS.precision)
     size = os.path.getsize(os.path.join(out, WEIGHTS_FILE)) / 2 ** 20
-    print(f"wrote {out} ({size:.1f} MB of {FLAGS.dtype} weights from {path})")
+    print(f"wrote {out} ({size:.1f} MB of {FLAGS.dtype} weights from {origin})")
     return 0
 
 
 if __name__ == "__main__":
     from absl import app, flags
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
-    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
+    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest), or a comma list "
+                        "of steps whose weights are averaged (stochastic weight averaging).")
     flags.DEFINE_string("output_dir", None, "The pretrained folder to create.")
     flags.DEFINE_enum("dtype", "float16", ["float16", "float32"], "Stored weight precision.")
     from cha_tf.model import PRECISIONS

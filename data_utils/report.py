@@ -6,8 +6,8 @@ import os
 
 from data_utils.datasets import dataset_family
 
-__all__ = ["load_published", "published_rows", "comparison_tables", "render_markdown",
-           "render_terminal"]
+__all__ = ["load_published", "published_rows", "published_average", "comparison_tables",
+           "render_markdown", "render_terminal"]
 
 _PUBLISHED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "published_results.json")
 
@@ -40,6 +40,33 @@ def published_rows(dataset, action, horizons_ms):
     return out
 
 
+def published_average(dataset, actions, horizons_ms):
+    """{model: ([value or None per horizon], [tables])}: the mean of the paper's
+    per-action rows over ``actions``, for comparing an average over fewer actions
+    than the paper's (archives that lack some test files) with the paper on the
+    same actions. A horizon is None unless the paper has it for every one of
+    ``actions``. The paper's cells are rounded to 0.01, so each mean carries up
+    to 0.005 of rounding."""
+    rows = {action: published_rows(dataset, action, horizons_ms) for action in actions}
+    out = {}
+    for model in load_published()["models"]:
+        if not actions or any(model not in rows[a] for a in actions):
+            continue
+        values = []
+        for j in range(len(horizons_ms)):
+            cells = [rows[a][model][0][j] for a in actions]
+            values.append(None if None in cells else sum(cells) / len(cells))
+        if any(v is not None for v in values):
+            out[model] = (values, sorted({t for a in actions for t in rows[a][model][1]}))
+    return out
+
+
+def _paper_actions(dataset):
+    family = dataset_family(dataset)
+    return {r["action"] for r in load_published()["rows"]
+            if r["dataset"] == family and r["action"] != "average"}
+
+
 def comparison_tables(result, baselines=None):
     """Rows per action (and the average) for the model, baselines and the paper.
 
@@ -65,6 +92,15 @@ def comparison_tables(result, baselines=None):
             scored = result["average"].get("actions", [])
             notes.append(f"average over the {len(scored)} scored actions ({', '.join(scored)}); "
                          "the paper's averages cover all actions of the dataset")
+            if scored and set(scored) < _paper_actions(result["dataset"]):
+                for model, (values, srcs) in published_average(
+                        result["dataset"], scored, horizons).items():
+                    rows.append((f"{model} (paper, mean of its {', '.join(srcs)} rows of the "
+                                 f"{len(scored)} scored actions)", values, None))
+                notes.append("'mean of its rows of the scored actions': the paper's per-action "
+                             "values averaged over the same actions as this average (each "
+                             "paper cell is rounded to 0.01); n/a where the paper lacks an "
+                             "action at that horizon")
         tables.append((action, horizons, rows, notes))
     return tables
 

@@ -6,7 +6,7 @@ import pytest
 
 import data_utils
 from conftest import run_script
-from data_utils.report import load_published, published_rows
+from data_utils.report import comparison_tables, load_published, published_average, published_rows
 
 
 def test_baseline_json_and_markdown_format(tmp_path):
@@ -114,6 +114,39 @@ def test_published_numbers_spot_checks():
     assert cell("cmu", "CNNHD", "average", 80, "Table 7") == 0.32
     rows = published_rows("h36m", "walking", [80, 160, 320, 400, 560, 720, 840, 1000])
     assert rows["CHA"][0] == [0.27, 0.45, 0.65, 0.74, 0.84, None, 0.91, 0.92]
+
+
+def test_paper_average_over_the_scored_actions():
+    """An average over fewer actions than the paper's is set beside the paper's own
+    rows averaged over the same actions (by hand: Tables 2 and 4)."""
+    horizons = [80, 160, 320, 400, 560, 720, 840, 1000]
+    got = published_average("h36m", ["walking", "eating"], horizons)
+    np.testing.assert_allclose([v for v in got["CHA"][0] if v is not None],
+                               [0.235, 0.395, 0.59, 0.70, 0.83, 0.965, 1.065])
+    assert got["CHA"][0][5] is None and got["CHA"][1] == ["Table 2", "Table 4"]
+    # ERD has no 400 ms cell for walking: the mean is n/a there, not a one-action mean.
+    assert got["ERD"][0][:3] == pytest.approx([1.48, 1.745, 2.06])
+    assert got["ERD"][0][3:] == [None] * 5
+    # CMU's Table 6 row of walking is unreadable: no mean past 400 ms.
+    cmu = published_average("cmu", ["basketball", "walking"], horizons)["CHA"][0]
+    assert cmu[:4] == pytest.approx([0.35, 0.52, 0.71, 0.785]) and cmu[4:] == [None] * 4
+
+    def result(actions):
+        entry = {"mean": [0.5] * 8, "stderr": [0.01] * 8}
+        return {"dataset": "h36m", "model": "m", "horizons_ms": horizons,
+                "actions": {a: entry for a in actions},
+                "average": dict(entry, actions=list(actions))}
+
+    def labels(actions):
+        average = [t for t in comparison_tables(result(actions)) if t[0] == "average"][0]
+        return [row[0] for row in average[2]]
+
+    subset = labels(["walking", "eating"])
+    assert "CHA (paper, mean of its Table 2, Table 4 rows of the 2 scored actions)" in subset
+    all_actions = sorted({r["action"] for r in load_published()["rows"]
+                          if r["dataset"] == "h36m" and r["action"] != "average"})
+    assert len(all_actions) == 15
+    assert not any("scored actions" in label for label in labels(all_actions))
 
 
 @pytest.mark.realdata

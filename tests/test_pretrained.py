@@ -99,3 +99,46 @@ def test_pretrained_folder_and_eval_choose_the_compute_precision(tiny_run, tmp_p
     bad = run_script(["eval.py", "--baseline=zero_velocity", "--dataset=synthetic",
                       "--precision=float32"], check=False)
     assert bad.returncode != 0 and "--precision needs --model_dir" in bad.stderr
+
+
+def test_checkpoint_averaging_is_the_mean_of_the_weights(tiny_run, tmp_path):
+    """Stochastic weight averaging: --checkpoint=A,B writes the element-wise mean
+    of the two checkpoints' weights, names them in its record, and refuses bad lists."""
+    from cha_tf import pretrained, run_config
+    first, _, _, _ = run_config.load_run(tiny_run, 6)
+    last, _, _, _ = run_config.load_run(tiny_run, 12)
+    want = {pretrained.weight_key(a): (np.asarray(a, np.float64) + np.asarray(b, np.float64)) / 2
+            for a, b in zip(first.weights, last.weights)}
+    assert any(np.abs(np.asarray(a) - np.asarray(b)).max() > 1e-4
+               for a, b in zip(first.weights, last.weights))  # two different points
+    model, _, _, paths = pretrained.average_checkpoints(tiny_run, [12, 6])
+    assert [run_config.checkpoint_step(p) for p in paths] == [12, 6]
+    for v in model.weights:
+        np.testing.assert_allclose(np.asarray(v), want[pretrained.weight_key(v)], rtol=1e-6,
+                                   atol=1e-7)
+
+    out = str(tmp_path / "swa")
+    run_script(["-m", "cha_tf.pretrained", f"--model_dir={tiny_run}", "--checkpoint=6,12",
+                f"--output_dir={out}", "--dtype=float32"])
+    config = run_config.read_run_config(out)
+    source = config["pretrained"]["source"]
+    assert [os.path.basename(p) for p in source["averaged_checkpoints"]] == ["ckpt-6", "ckpt-12"]
+    assert os.path.basename(source["checkpoint"]) == "ckpt-12"
+    with np.load(os.path.join(out, pretrained.WEIGHTS_FILE)) as data:
+        for k, value in want.items():
+            np.testing.assert_allclose(data[k], value, rtol=1e-6, atol=1e-7)
+    j = str(tmp_path / "e.json")
+    run_script(["eval.py", f"--model_dir={out}", f"--output_json={j}"])
+    assert "mean of 2 checkpoints up to ckpt-12" in json.load(open(j))["model"]
+
+    for bad, message in (("6,6", "more than once"), ("6,99", "available steps"),
+                         ("6,last", "is not a step number")):
+        target = str(tmp_path / f"bad_{bad.replace(',', '_')}")
+        proc = run_script(["-m", "cha_tf.pretrained", f"--model_dir={tiny_run}",
+                           f"--checkpoint={bad}", f"--output_dir={target}"], check=False)
+        assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-500:]
+        assert not os.path.exists(target)
+    with pytest.raises(ValueError, match="pretrained folder"):
+        pretrained.average_checkpoints(out, [6, 12])
+    with pytest.raises(ValueError, match="at least two"):
+        pretrained.average_checkpoints(tiny_run, [6])

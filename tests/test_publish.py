@@ -45,6 +45,20 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     assert record["model"].endswith("mixed_bfloat16 compute)")
     assert sorted(os.listdir(tmp_path)) == ["pretrained", "results"]
 
+    # A list of steps publishes their averaged weights (full precision, from a
+    # scratch folder that is removed), the run counted to the last of them.
+    swa = str(tmp_path / "swa")
+    run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={swa}",
+                "--checkpoint=12,6"])
+    record = json.load(open(os.path.join(swa, "run.json")))
+    assert record["iterations"] == record["iterations_this_run"] == 12
+    assert [os.path.basename(p) for p in record["averaged_checkpoints"]] == ["ckpt-12", "ckpt-6"]
+    assert "mean of 2 checkpoints up to ckpt-12, float32" in record["model"]
+    assert record["average_srnn8"] != json.load(open(os.path.join(out, "run.json")))["average_srnn8"]
+    proc = run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={swa}",
+                       "--checkpoint=6,7"], check=False)
+    assert proc.returncode != 0 and "available steps" in proc.stderr
+
 
 def test_warm_started_runs_are_drawn_from_their_source_step(tmp_path):
     import sys

@@ -1,7 +1,8 @@
 """Publish a training run: evaluation under both protocols, curves and a run record.
 
   python tools/publish_run.py --model_dir=runs/h36m_paper --data_dir=/data/h3.6m.zip \\
-      --output_dir=results/h36m_paper_settings [--checkpoint=N] [--pretrained_dir=pretrained/h36m] \\
+      --output_dir=results/h36m_paper_settings [--checkpoint=N or A,B,...] \\
+      [--pretrained_dir=pretrained/h36m] \\
       [--compare=runs/other_run,results/published_folder] [--plot_actions=walking]
 
 Writes, into ``--output_dir`` (built in a temporary folder next to it and
@@ -41,7 +42,10 @@ _MODEL_DIR = flags.DEFINE_string("model_dir", None, "The train.py run directory.
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder "
                                 "(not needed for synthetic runs).")
 _OUTPUT_DIR = flags.DEFINE_string("output_dir", None, "The results folder to (re)write.")
-_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Step of the run (default: latest).")
+_CHECKPOINT = flags.DEFINE_string(
+    "checkpoint", None, "Step of the run (default: latest), or a comma list of steps whose "
+    "weights are averaged and published (stochastic weight averaging; the curves and "
+    "iteration count run to the last step).")
 _PRETRAINED_DIR = flags.DEFINE_string(
     "pretrained_dir", None, "Also write the checkpoint as a pretrained folder here and publish "
     "the numbers of those (float16) weights.")
@@ -126,25 +130,47 @@ def main(argv):
     import tensorflow as tf
 
     ckpt_dir = os.path.join(model_dir, "checkpoints")
-    if _CHECKPOINT.value:
-        if not _CHECKPOINT.value.isdigit():
-            raise app.UsageError(f"--checkpoint={_CHECKPOINT.value} must be a step number")
-        step = _CHECKPOINT.value
+    steps = [s.strip() for s in (_CHECKPOINT.value or "").split(",") if s.strip()]
+    averaged = []
+    if steps:
+        for s in steps:
+            if not s.isdigit():
+                raise app.UsageError(f"--checkpoint={_CHECKPOINT.value}: {s!r} is not a step "
+                                     "number")
+        if len(set(steps)) != len(steps):
+            raise app.UsageError(f"--checkpoint={_CHECKPOINT.value} lists a step twice")
         try:
-            ckpt_path = run_config.checkpoint_path(model_dir, int(step))
+            paths = [run_config.checkpoint_path(model_dir, int(s)) for s in steps]
         except FileNotFoundError as e:
             raise app.UsageError(str(e)) from None
+        step = str(max(int(s) for s in steps))
+        ckpt_path = paths[[int(s) for s in steps].index(int(step))]
+        if len(steps) > 1:
+            averaged = [os.path.relpath(p, ROOT) for p in paths]
     else:
         ckpt_path = tf.train.latest_checkpoint(ckpt_dir)
         if ckpt_path is None:
             raise app.UsageError(f"--model_dir={model_dir} has no checkpoint in {ckpt_dir}")
         step = str(run_config.checkpoint_step(ckpt_path))
-    source, created = model_dir, None
+    source, created, scratch = model_dir, None, None
     precision = [f"--precision={_PRECISION.value}"] if _PRECISION.value else []
+    checkpoint_arg = ",".join(steps) if averaged else step
     if _PRETRAINED_DIR.value:
-        _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}", f"--checkpoint={step}",
-              f"--output_dir={_PRETRAINED_DIR.value}"] + precision)
+        _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
+              f"--checkpoint={checkpoint_arg}", f"--output_dir={_PRETRAINED_DIR.value}"]
+             + precision)
         source = created = os.path.abspath(_PRETRAINED_DIR.value)
+    elif averaged:
+        # The mean weights, at full precision, in a scratch folder removed at the end.
+        scratch = tempfile.mkdtemp(prefix="cha-averaged-")
+        source = os.path.join(scratch, os.path.basename(model_dir) + "_averaged")
+        try:
+            _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
+                  f"--checkpoint={checkpoint_arg}", f"--output_dir={source}", "--dtype=float32"]
+                 + precision)
+        except BaseException:
+            shutil.rmtree(scratch, ignore_errors=True)
+            raise
 
     output = os.path.abspath(_OUTPUT_DIR.value)
     parent = os.path.dirname(output)
@@ -179,12 +205,14 @@ def main(argv):
             "starts": config.get("starts"),
             "init_from": config.get("init_from"),
             "checkpoint": os.path.relpath(ckpt_path, ROOT),
+            "averaged_checkpoints": averaged or None,
             "iterations": run_config.total_iterations(config, ckpt_path),
             "iterations_this_run": int(step),
             "compute_seconds": round(_compute_seconds(metrics)),
             "compute_seconds_note": f"this run's steps: sum of the gaps between logged steps "
                                     f"under {_PAUSE_S} s (pauses between sessions left out)",
-            "published_from": os.path.relpath(source, ROOT),
+            "published_from": (f"the float32 mean of {len(averaged)} checkpoints (scratch folder)"
+                               if scratch else os.path.relpath(source, ROOT)),
             "model": result["model"],
             # Without --precision the pretrained folder keeps the run's.
             "eval_precision": _PRECISION.value or config["model"].get("precision", "float32"),
@@ -218,6 +246,9 @@ def main(argv):
         if created:  # made by this call; a retry must be able to make it again
             shutil.rmtree(created, ignore_errors=True)
         raise
+    finally:
+        if scratch:
+            shutil.rmtree(scratch, ignore_errors=True)
     print(json.dumps(record, indent=1))
     print(f"wrote {output}")
 
