@@ -172,7 +172,8 @@ def main(argv):
                   "git_commit": config.get("git_commit")}
         origin = f"the mean of {len(paths)} checkpoints (steps {', '.join(steps)})"
     else:
-        model, stats, config, path = run_config.load_run(FLAGS.model_dir, FLAGS.checkpoint)
+        model, stats, config, path = run_config.load_run(FLAGS.model_dir,
+                                                         steps[0] if steps else None)
         source = {"checkpoint": os.path.relpath(path), "git_commit": config.get("git_commit")}
         origin = path
     out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype, source=source,
