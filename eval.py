@@ -88,9 +88,10 @@ def main(argv):
         predictor = keras_predictor(model)
         source, dtype = os.path.basename(path), None
         if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
-            origin = (config["pretrained"].get("source") or {}).get("checkpoint") or "weights"
+            origin_record = config["pretrained"].get("source") or {}
+            origin = origin_record.get("checkpoint") or "weights"
             source, dtype = os.path.basename(origin), config["pretrained"]["dtype"]
-            averaged = (config["pretrained"].get("source") or {}).get("averaged_checkpoints")
+            averaged = origin_record.get("averaged_checkpoints")
             if averaged:  # python -m cha_tf.pretrained --checkpoint=A,B,...
                 source = f"mean of {len(averaged)} checkpoints up to {source}"
         total = run_config.total_iterations(config, path)

@@ -156,24 +156,24 @@ def main(argv):
     if not FLAGS.model_dir or not FLAGS.output_dir:
         raise app.UsageError("--model_dir and --output_dir are required")
     from cha_tf import run_config
-    steps = [s.strip() for s in (FLAGS.checkpoint or "").split(",") if s.strip()]
+    steps = []
+    if "," in (FLAGS.checkpoint or ""):  # a list of steps; else a step, a path or None
+        try:
+            steps = run_config.parse_checkpoint_steps(FLAGS.checkpoint)
+        except ValueError as e:
+            raise app.UsageError(str(e)) from None
     if len(steps) > 1:
-        for s in steps:
-            if not s.isdigit():
-                raise app.UsageError(f"--checkpoint={FLAGS.checkpoint}: {s!r} is not a step "
-                                     "number (a list of steps is averaged)")
         try:
             model, stats, config, paths = average_checkpoints(FLAGS.model_dir, steps)
         except (FileNotFoundError, ValueError) as e:
             raise app.UsageError(f"--checkpoint={FLAGS.checkpoint}: {e}") from None
-        last = paths[max(range(len(steps)), key=lambda i: int(steps[i]))]
-        source = {"checkpoint": os.path.relpath(last),
+        source = {"checkpoint": os.path.relpath(paths[steps.index(max(steps))]),
                   "averaged_checkpoints": [os.path.relpath(p) for p in paths],
                   "git_commit": config.get("git_commit")}
-        origin = f"the mean of {len(paths)} checkpoints (steps {', '.join(steps)})"
+        origin = f"the mean of {len(paths)} checkpoints (steps {FLAGS.checkpoint})"
     else:
-        model, stats, config, path = run_config.load_run(FLAGS.model_dir,
-                                                         steps[0] if steps else None)
+        model, stats, config, path = run_config.load_run(
+            FLAGS.model_dir, steps[0] if steps else FLAGS.checkpoint)
         source = {"checkpoint": os.path.relpath(path), "git_commit": config.get("git_commit")}
         origin = path
     out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype, source=source,

@@ -99,6 +99,21 @@ def checkpoint_step(path):
     return int(number) if tail.startswith("ckpt-") and number.isdigit() else None
 
 
+def parse_checkpoint_steps(spec):
+    """``--checkpoint``'s value -> list of step numbers: ``""``/None -> ``[]``,
+    ``"N"`` -> ``[N]``, ``"A,B,C"`` -> ``[A, B, C]`` (a list is averaged). A part
+    that is not a step number, or a step listed twice, is a ValueError naming it."""
+    parts = [p.strip() for p in (spec or "").split(",") if p.strip()]
+    for part in parts:
+        if not part.isdigit():
+            raise ValueError(f"--checkpoint={spec}: {part!r} is not a step number")
+    steps = [int(p) for p in parts]
+    repeated = sorted({s for s in steps if steps.count(s) > 1})
+    if repeated:
+        raise ValueError(f"--checkpoint={spec}: steps {repeated} are listed more than once")
+    return steps
+
+
 def iterations_before(config):
     """Training iterations behind step 0 of the run whose ``config.json`` (or
     ``publish_run`` record) this is: 0 from scratch, else those of the weights

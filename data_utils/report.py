@@ -4,7 +4,7 @@ import json
 import math
 import os
 
-from data_utils.datasets import dataset_family
+from data_utils.datasets import dataset_family, parse_actions
 
 __all__ = ["load_published", "published_rows", "published_average", "comparison_tables",
            "render_markdown", "render_terminal"]
@@ -61,12 +61,6 @@ def published_average(dataset, actions, horizons_ms):
     return out
 
 
-def _paper_actions(dataset):
-    family = dataset_family(dataset)
-    return {r["action"] for r in load_published()["rows"]
-            if r["dataset"] == family and r["action"] != "average"}
-
-
 def comparison_tables(result, baselines=None):
     """Rows per action (and the average) for the model, baselines and the paper.
 
@@ -92,11 +86,12 @@ def comparison_tables(result, baselines=None):
             scored = result["average"].get("actions", [])
             notes.append(f"average over the {len(scored)} scored actions ({', '.join(scored)}); "
                          "the paper's averages cover all actions of the dataset")
-            if scored and set(scored) < _paper_actions(result["dataset"]):
-                for model, (values, srcs) in published_average(
-                        result["dataset"], scored, horizons).items():
-                    rows.append((f"{model} (paper, mean of its {', '.join(srcs)} rows of the "
-                                 f"{len(scored)} scored actions)", values, None))
+            fewer = set(scored) < set(parse_actions("all", dataset_family(result["dataset"])))
+            same_actions = published_average(result["dataset"], scored, horizons) if fewer else {}
+            for model, (values, srcs) in same_actions.items():
+                rows.append((f"{model} (paper, mean of its {', '.join(srcs)} rows of the "
+                             f"{len(scored)} scored actions)", values, None))
+            if same_actions:
                 notes.append("'mean of its rows of the scored actions': the paper's per-action "
                              "values averaged over the same actions as this average (each "
                              "paper cell is rounded to 0.01); n/a where the paper lacks an "

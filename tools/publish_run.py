@@ -130,23 +130,15 @@ def main(argv):
     import tensorflow as tf
 
     ckpt_dir = os.path.join(model_dir, "checkpoints")
-    steps = [s.strip() for s in (_CHECKPOINT.value or "").split(",") if s.strip()]
-    averaged = []
+    try:
+        steps = run_config.parse_checkpoint_steps(_CHECKPOINT.value)
+        paths = [run_config.checkpoint_path(model_dir, s) for s in steps]
+    except (ValueError, FileNotFoundError) as e:
+        raise app.UsageError(str(e)) from None
+    averaged = [os.path.relpath(p, ROOT) for p in paths] if len(steps) > 1 else []
     if steps:
-        for s in steps:
-            if not s.isdigit():
-                raise app.UsageError(f"--checkpoint={_CHECKPOINT.value}: {s!r} is not a step "
-                                     "number")
-        if len(set(steps)) != len(steps):
-            raise app.UsageError(f"--checkpoint={_CHECKPOINT.value} lists a step twice")
-        try:
-            paths = [run_config.checkpoint_path(model_dir, int(s)) for s in steps]
-        except FileNotFoundError as e:
-            raise app.UsageError(str(e)) from None
-        step = str(max(int(s) for s in steps))
-        ckpt_path = paths[[int(s) for s in steps].index(int(step))]
-        if len(steps) > 1:
-            averaged = [os.path.relpath(p, ROOT) for p in paths]
+        step = str(max(steps))
+        ckpt_path = paths[steps.index(max(steps))]
     else:
         ckpt_path = tf.train.latest_checkpoint(ckpt_dir)
         if ckpt_path is None:
@@ -154,29 +146,25 @@ def main(argv):
         step = str(run_config.checkpoint_step(ckpt_path))
     source, created, scratch = model_dir, None, None
     precision = [f"--precision={_PRECISION.value}"] if _PRECISION.value else []
-    checkpoint_arg = ",".join(steps) if averaged else step
+    checkpoint_arg = _CHECKPOINT.value if averaged else step
     if _PRETRAINED_DIR.value:
         _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
               f"--checkpoint={checkpoint_arg}", f"--output_dir={_PRETRAINED_DIR.value}"]
              + precision)
         source = created = os.path.abspath(_PRETRAINED_DIR.value)
-    elif averaged:
-        # The mean weights, at full precision, in a scratch folder removed at the end.
-        scratch = tempfile.mkdtemp(prefix="cha-averaged-")
-        source = os.path.join(scratch, os.path.basename(model_dir) + "_averaged")
-        try:
-            _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
-                  f"--checkpoint={checkpoint_arg}", f"--output_dir={source}", "--dtype=float32"]
-                 + precision)
-        except BaseException:
-            shutil.rmtree(scratch, ignore_errors=True)
-            raise
 
     output = os.path.abspath(_OUTPUT_DIR.value)
     parent = os.path.dirname(output)
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".publish-", dir=parent)
     try:
+        if averaged and not created:
+            # The mean weights, at full precision, in a scratch folder removed at the end.
+            scratch = tempfile.mkdtemp(prefix="cha-averaged-")
+            source = os.path.join(scratch, os.path.basename(model_dir) + "_averaged")
+            _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
+                  f"--checkpoint={checkpoint_arg}", f"--output_dir={source}", "--dtype=float32"]
+                 + precision)
         ckpt_flag = [] if source != model_dir else [f"--checkpoint={step}"]
         for protocol in ("srnn8", "256"):
             extra = ([f"--plot_dir={tmp}/plots", f"--plot_actions={_PLOT_ACTIONS.value}",
