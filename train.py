@@ -204,6 +204,11 @@ def main(argv):
     split_cpu_devices(_NUM_CPU_DEVICES.value)
     from cha_tf.training import set_threads
     set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload="training")
+    if not tf.config.list_physical_devices("GPU"):
+        from cha_tf.hardware import bf16_warning
+        warning = bf16_warning(_PRECISION.value)
+        if warning:
+            print(f"warning: {warning}", file=sys.stderr, flush=True)
     keras.utils.set_random_seed(_SEED.value)
     if _DETERMINISTIC.value:
         tf.config.experimental.enable_op_determinism()

@@ -347,6 +347,22 @@ def training_run_memory(iterations=20):
             "train_py_wall_s": wall}
 
 
+def machine_record(tf):
+    """The machine the figures come from: CPU model, native bf16 units, TensorFlow."""
+    from cha_tf.hardware import bf16_matmul_units, cpu_info
+    info = cpu_info()
+    return {"cpus": os.cpu_count(), "cpu_model": info["model"],
+            "bf16_matmul_units": bf16_matmul_units(info), "tensorflow": tf.__version__}
+
+
+def describe_machine(machine):
+    units = machine["bf16_matmul_units"]
+    bf16 = ("unknown" if units is None else ", ".join(units) if units
+            else "none (bf16 products are emulated)")
+    return (f"machine: {machine['cpu_model'] or 'unknown CPU'}, {machine['cpus']} cores, "
+            f"native bf16 products: {bf16}; TensorFlow {machine['tensorflow']}")
+
+
 def parse_thread_settings(values):
     """``['0:1', '1:2']`` -> ``[(0, 1), (1, 2)]``; a clear error for anything else."""
     settings = []
@@ -422,9 +438,10 @@ def main(argv):
     # Automatic threads follow the training setting when training is timed.
     workload = "training" if "train" in only else "inference"
     intra_op, inter_op = set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload)
-    result = {"machine": {"cpus": os.cpu_count(), "tensorflow": tf.__version__},
+    result = {"machine": machine_record(tf),
               "flags": {"train_steps": _TRAIN_STEPS.value, "precisions": _PRECISIONS.value,
                         "threads": intra_op, "inter_op_threads": inter_op}}
+    print(describe_machine(result["machine"]), flush=True)
     # With the training pools (one thread per op on small machines) a product
     # here would run on one core: the machine's rate then comes from child
     # processes with every core, before and after the training figures, and
@@ -504,10 +521,11 @@ def main_thread_settings(settings):
         raise app.UsageError("--thread_settings compares matmul, train and latency only, "
                              f"got --only={','.join(sorted(only))}")
     # This process keeps TensorFlow's default pools: the matmul rate of all cores.
-    result = {"machine": {"cpus": os.cpu_count(), "tensorflow": tf.__version__},
+    result = {"machine": machine_record(tf),
               "flags": {"train_steps": _TRAIN_STEPS.value, "precisions": _PRECISIONS.value,
                         "batches": _BATCHES.value, "thread_settings": _THREAD_SETTINGS.value},
               "matmul_flops_before": matmul_rates()}
+    print(describe_machine(result["machine"]), flush=True)
     print(f"matmul, all cores: fp32 {result['matmul_flops_before']['float32'] / 1e9:.1f} "
           f"GFLOP/s, bf16 {result['matmul_flops_before']['bfloat16'] / 1e9:.1f} GFLOP/s",
           flush=True)

@@ -36,7 +36,12 @@ def test_bandwidth_only_prints_the_batch1_floors(tmp_path):
     out = tmp_path / "speed.json"
     run_script(["benchmarks/speed.py", "--only=matmul,bandwidth", f"--output_json={out}"],
                timeout=300)
-    r = json.load(open(out))["latency"]
+    result = json.load(open(out))
+    from cha_tf.hardware import bf16_matmul_units, cpu_info
+    machine = result["machine"]
+    assert machine["cpu_model"] == cpu_info()["model"]
+    assert machine["bf16_matmul_units"] == bf16_matmul_units()
+    r = result["latency"]
     assert r["forecast_weight_mb_fp32"] > 800 and r["forecast_gflop"] > 3
     assert r["read_bandwidth_gb_per_s"] > 0
     for p in ("fp32", "bf16"):

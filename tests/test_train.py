@@ -385,3 +385,16 @@ def test_cosine_schedule_resumes_where_it_stopped(tmp_path):
     assert rates[3] == pytest.approx(1e-4 + 0.9e-3 * 0.5 * (1 + np.cos(np.pi * 4 / 8)))
     assert rates[-1] == pytest.approx(1e-4)
     assert json.load(open(os.path.join(part, "config.json")))["lr_schedule"]["decay_steps"] == 8
+
+
+def test_bf16_on_a_cpu_without_bf16_products_warns(tmp_path):
+    """--precision=mixed_bfloat16 names the CPU and the missing flags; with them it is quiet."""
+    for name, flags, warns in (("epyc", "fpu avx avx2 fma", True),
+                               ("xeon", "fpu avx2 avx512_bf16 amx_bf16", False)):
+        cpuinfo = tmp_path / f"cpuinfo_{name}"
+        cpuinfo.write_text(f"processor\t: 0\nmodel name\t: Test {name}\nflags\t\t: {flags}\n")
+        proc = run_script(["train.py", f"--model_dir={tmp_path / name}", "--iterations=1",
+                           "--precision=mixed_bfloat16"] + TINY,
+                          env={"CHA_CPUINFO": str(cpuinfo)})
+        warned = "without native bfloat16 products (Test epyc" in proc.stderr
+        assert warned == warns, proc.stderr[-2000:]

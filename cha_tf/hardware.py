@@ -1,0 +1,68 @@
+"""What this machine's CPU can do, for choosing (and reporting) a precision.
+
+bfloat16 training (``--precision=mixed_bfloat16``) is only fast where the CPU
+multiplies bfloat16 matrices natively: Intel AMX (``amx_bf16``) or AVX-512 BF16
+(``avx512_bf16``). Elsewhere oneDNN converts to float32 around every product
+and the bf16 mode trains slower than float32: 0.95 against 5.23 samples/s at
+batch 16 on a 2-core AVX2 AMD EPYC (``benchmarks/speed.py`` measures both;
+README, Performance).
+"""
+
+import os
+import platform
+
+__all__ = ["BF16_MATMUL_FLAGS", "cpu_info", "bf16_matmul_units", "bf16_warning"]
+
+# /proc/cpuinfo flags of native bfloat16 matrix products.
+BF16_MATMUL_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+def cpu_info(path=None):
+    """``{"model": str, "flags": [..], "cores": int}`` of the first CPU listed in ``path``.
+
+    ``path`` defaults to ``$CHA_CPUINFO`` or ``/proc/cpuinfo`` (the variable lets
+    tests and users describe another machine).
+
+    Where the file cannot be read (not Linux) the model comes from
+    ``platform.processor()`` and ``flags`` is ``None`` (unknown, not empty).
+    """
+    path = path or os.environ.get("CHA_CPUINFO") or "/proc/cpuinfo"
+    model, flags = None, None
+    try:
+        with open(path) as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                key = key.strip()
+                if key == "model name" and model is None:
+                    model = value.strip()
+                elif key == "flags" and flags is None:
+                    flags = sorted(set(value.split()))
+                if model is not None and flags is not None:
+                    break
+    except OSError:
+        pass
+    return {"model": model or platform.processor() or None, "flags": flags,
+            "cores": os.cpu_count()}
+
+
+def bf16_matmul_units(info=None):
+    """The native bf16 product flags this CPU has (``[]``: none; ``None``: unknown)."""
+    info = cpu_info() if info is None else info
+    if info.get("flags") is None:
+        return None
+    return [f for f in BF16_MATMUL_FLAGS if f in info["flags"]]
+
+
+def bf16_warning(precision, info=None):
+    """A warning for ``precision="mixed_bfloat16"`` on a CPU without bf16 units, else None."""
+    if precision != "mixed_bfloat16":
+        return None
+    info = cpu_info() if info is None else info
+    units = bf16_matmul_units(info)
+    if units is None or units:
+        return None
+    return (f"--precision=mixed_bfloat16 on a CPU without native bfloat16 products "
+            f"({info.get('model') or 'unknown model'}: none of {', '.join(BF16_MATMUL_FLAGS)} "
+            f"in its flags): its bf16 products are emulated and training is likely several "
+            f"times slower than with --precision=float32 (0.18x measured on an AVX2 AMD EPYC); "
+            f"`python benchmarks/speed.py --only=train` times both here")
