@@ -134,7 +134,7 @@ def _numpy_level(x, groups, kernels, biases, slope=0.2):
     return np.where(y > 0, y, slope * y)
 
 
-@pytest.mark.parametrize("implementation", ["per_node", "fused"])
+@pytest.mark.parametrize("implementation", ["per_node", "fused", "im2col"])
 @pytest.mark.parametrize("grouping", ["h1", "overlapping_ranges"])
 def test_level_implementations_compute_the_reference(implementation, grouping):
     from cha_tf.layers import HierarchicalConv1D
@@ -163,12 +163,14 @@ def _copy_weights(src, dst):
         wd.assign(ws)
 
 
-def _randomize(model, seed=0, scale=0.3):
+def _randomize(model, seed=0, scale=0.1):
     """Non-zero biases too, so that the zero padding of a window's edges matters.
 
-    At ``scale`` 0.3 the small model's rollout grows to ~1e7, so only
-    bit-identical computations agree within 1e-5 there; at 0.1 it stays
-    within ~10 and a 1e-5 tolerance allows float rounding.
+    At ``scale`` 0.1 the small model's rollout stays within ~10, where a 1e-5
+    tolerance allows float rounding. (At 0.3 it grows to ~1e7, where only
+    bit-identical computations agree within 1e-5: on an AVX-512 Xeon the
+    sliding and full rollouts happened to be, on an AVX2 EPYC they differ by
+    1.6e-4 relative, so the tests do not use it.)
     """
     rng = np.random.RandomState(seed)
     for w in model.weights:
@@ -247,7 +249,7 @@ def test_training_and_inference_implementations_compute_the_same_function():
     model = CHA(**SMALL, dropout=0.0, reuse_convolutions=False)
     x = _x(54)
     model(x)
-    _randomize(model, scale=0.1)
+    _randomize(model)
     assert model.short_encoder.h2.implementation != model.short_encoder.h2.inference_implementation
     trained, inferred = np.asarray(model(x, training=True)), np.asarray(model(x))
     assert np.abs(trained - x[:, -1:]).max() > 1.0  # the rollout does move
