@@ -5,7 +5,7 @@ from keras import ops
 
 __all__ = ["HierarchicalConv1D", "IMPLEMENTATIONS"]
 
-IMPLEMENTATIONS = ("per_node", "fused")
+IMPLEMENTATIONS = ("per_node", "fused", "im2col")
 
 
 def _consecutive(channels):
@@ -36,6 +36,37 @@ def _conv_valid(inputs, kernel):
     return outputs, grad
 
 
+@ops.custom_gradient
+def _conv_im2col(inputs, kernel):
+    """``ops.conv(inputs, kernel, 1, "valid")`` ([B, T + K - 1, C] x [K, C, F]) as one
+    matrix product of the kernel's taps side by side (im2col), forward and
+    backward: the kernel gradient is ``taps^T @ upstream``, the input gradient
+    ``upstream @ kernel^T`` summed back over the taps (col2im). On an AVX2 CPU
+    (2-core AMD EPYC, float32, batch 16) five H2 nodes' forward + backward took
+    24-33 ms against oneDNN's convolutions' 43-47 ms."""
+    k, c, f = kernel.shape
+    steps = ops.shape(inputs)[1] - (k - 1)
+    taps = ops.reshape(ops.concatenate([inputs[:, i:i + steps, :] for i in range(k)], axis=-1),
+                       (-1, k * c))
+    flat_kernel = ops.reshape(kernel, (k * c, f))
+    outputs = ops.reshape(ops.matmul(taps, flat_kernel), (-1, steps, f))
+
+    def grad(*args, upstream=None):
+        if upstream is None:
+            (upstream,) = args
+        flat_upstream = ops.reshape(upstream, (-1, f))
+        d_kernel = ops.reshape(ops.matmul(ops.transpose(taps), flat_upstream), (k, c, f))
+        d_taps = ops.reshape(ops.matmul(flat_upstream, ops.transpose(flat_kernel)),
+                             (-1, steps, k, c))
+        d_inputs = d_taps[:, :, 0, :]
+        d_inputs = ops.pad(d_inputs, [[0, 0], [0, k - 1], [0, 0]])
+        for i in range(1, k):
+            d_inputs = d_inputs + ops.pad(d_taps[:, :, i, :], [[0, 0], [i, k - 1 - i], [0, 0]])
+        return d_inputs, d_kernel
+
+    return outputs, grad
+
+
 @keras.saving.register_keras_serializable(package="cha_tf")
 class HierarchicalConv1D(keras.layers.Layer):
     """A set of Conv1D nodes, each reading its own slice of the channels.
@@ -57,9 +88,11 @@ class HierarchicalConv1D(keras.layers.Layer):
         over its channels (a slice where they are consecutive, as in H2/H3);
         ``"fused"`` computes all nodes with one batched matrix product over
         zero-padded node inputs (im2col): fewer kernels, the faster for H1's 20
-        tiny nodes, slower backward for H2/H3's large ones. Both hold the same
-        per-node weights and compute the same function; see
-        ``benchmarks/layers.py`` for which is faster where.
+        tiny nodes, slower backward for H2/H3's large ones; ``"im2col"`` one
+        matrix product per node, forward and backward (``_conv_im2col``): the
+        fastest for H2/H3 on AVX2 CPUs without oneDNN's AVX-512 convolution
+        kernels. All hold the same per-node weights and compute the same
+        function; see ``benchmarks/layers.py`` for which is faster where.
 
     Example:
       >>> layer = HierarchicalConv1D(groups=[[0, 1], [1, 2, 3]], filters=8)
@@ -153,7 +186,7 @@ class HierarchicalConv1D(keras.layers.Layer):
     def prepare_weights(self, training=False):
         """The weights in the form the implementation computes with, in the compute dtype.
 
-        ``per_node``: the nodes' kernels and biases; ``fused``: one ``[N, K*C, F]``
+        ``per_node``, ``im2col``: the nodes' kernels and biases; ``fused``: one ``[N, K*C, F]``
         kernel (zero rows where a node reads fewer than C channels) and ``[N, F]``
         biases. Preparing them costs a cast or a copy of every kernel, so a caller
         that applies the level many times (the 25 rollout steps) prepares them
@@ -163,7 +196,7 @@ class HierarchicalConv1D(keras.layers.Layer):
 
     def _prepare(self, implementation):
         dtype = self.compute_dtype
-        if implementation == "per_node":
+        if implementation in ("per_node", "im2col"):
             return (tuple(ops.cast(w, dtype) for w in self.kernels),
                     tuple(ops.cast(b, dtype) for b in self.biases))
         k, c, f = self.kernel_size, self.max_inputs, self.filters
@@ -203,8 +236,12 @@ class HierarchicalConv1D(keras.layers.Layer):
         # The im2col kernel gradient only pays where oneDNN's backward-filter
         # kernel is slow: bfloat16 (1.2x faster training steps at batch 16; in
         # float32 it measured no faster, within noise, so float32 keeps autograd's).
-        conv = _conv_valid if training and self.compute_dtype == "bfloat16" else (
-            lambda x, kernel: ops.conv(x, kernel, strides=1, padding="valid"))
+        if implementation == "im2col":
+            conv = _conv_im2col
+        elif training and self.compute_dtype == "bfloat16":
+            conv = _conv_valid
+        else:
+            conv = lambda x, kernel: ops.conv(x, kernel, strides=1, padding="valid")  # noqa: E731
         outputs = [conv(x, kernel) + bias for x, kernel, bias in zip(node_inputs, kernels, biases)]
         return ops.concatenate(outputs, axis=-1) if len(outputs) > 1 else outputs[0]
 

@@ -53,11 +53,12 @@ def test_bad_groups_are_clear_errors():
 
 
 def test_im2col_kernel_gradient_equals_the_convolutions():
-    """``_conv_valid`` (its kernel gradient one im2col product) has the value and the
-    input and kernel gradients of a plain 'valid' convolution, in float32 to 1e-5."""
+    """``_conv_valid`` (its kernel gradient one im2col product) and ``_conv_im2col``
+    (forward and both gradients as products) have the value and the input and kernel
+    gradients of a plain 'valid' convolution, in float32 to 1e-5."""
     import tensorflow as tf
     from keras import ops
-    from cha_tf.layers import _conv_valid
+    from cha_tf.layers import _conv_im2col, _conv_valid
     rng = np.random.RandomState(3)
     x = tf.constant(rng.normal(size=(3, 15, 7)).astype("float32"))
     kernel = tf.constant(rng.normal(size=(5, 7, 6)).astype("float32"))
@@ -70,11 +71,43 @@ def test_im2col_kernel_gradient_equals_the_convolutions():
             loss = tf.reduce_sum(y * upstream)
         return [y] + tape.gradient(loss, [x, kernel])
 
-    fast = value_and_gradients(_conv_valid)
     plain = value_and_gradients(lambda a, b: ops.conv(a, b, strides=1, padding="valid"))
-    assert fast[0].shape == (3, 11, 6) and fast[1].shape == x.shape
-    for a, b in zip(fast, plain):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
+    for conv in (_conv_valid, _conv_im2col):
+        fast = value_and_gradients(conv)
+        assert fast[0].shape == (3, 11, 6) and fast[1].shape == x.shape
+        for a, b in zip(fast, plain):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-5), ("mixed_bfloat16", 2e-2)])
+def test_implementations_share_weights_value_and_gradients(dtype, tolerance):
+    """per_node, fused and im2col layers with the same weights: same outputs and
+    gradients in training (no dropout) and at inference, including where a node's
+    channels are not consecutive (a gather) and nodes differ in width."""
+    import tensorflow as tf
+    groups = [[0, 1, 2], [3, 4, 5, 6], [1, 5]]
+    x = tf.constant(np.random.RandomState(5).normal(size=(2, 13, 7)).astype("float32"))
+    upstream = tf.constant(np.random.RandomState(6).normal(size=(2, 13, 15)).astype("float32"))
+    results = {}
+    for impl in ("per_node", "fused", "im2col"):
+        layer = HierarchicalConv1D(groups=groups, filters=5, dropout=0.0, dtype=dtype,
+                                   implementation=impl)
+        layer(x)
+        if results:
+            layer.set_weights(weights)
+        else:
+            weights = layer.get_weights()
+        out = []
+        for training in (True, False):
+            with tf.GradientTape() as tape:
+                tape.watch(x)
+                y = tf.cast(layer(x, training=training), "float32")
+                loss = tf.reduce_sum(y * upstream)
+            out += [y] + tape.gradient(loss, [x] + layer.trainable_weights)
+        results[impl] = [np.asarray(tf.cast(t, "float32")) for t in out]
+    for impl in ("fused", "im2col"):
+        for a, b in zip(results[impl], results["per_node"]):
+            assert np.abs(a - b).max() <= tolerance * max(1.0, np.abs(b).max()), impl
 
 
 @pytest.mark.parametrize("groups", [[[0, 1, 2], [3, 4, 5, 6]], [[0, 2], [1, 3, 4]]])
