@@ -33,8 +33,10 @@ class HierarchicalEncoder(keras.layers.Layer):
       implementations, inference_implementations: per level,
         ``HierarchicalConv1D``'s implementation in training and at inference;
         the defaults are the fastest measured on CPU (``benchmarks/layers.py``,
-        ``benchmarks/speed.py``): per-node convolutions have the cheaper
-        backward pass, the fused product the fewer ops for a forecast.
+        ``benchmarks/speed.py``): in training one im2col product per node,
+        forward and backward (1.3x faster fp32 training steps than oneDNN's
+        per-node convolutions on a 2-core AVX2 EPYC, ~9x in emulated bf16),
+        at inference the fused product, the fewest ops for a forecast.
 
     Example:
       >>> from cha_tf.skeleton import H36M, build_hierarchy
@@ -47,7 +49,7 @@ class HierarchicalEncoder(keras.layers.Layer):
     def __init__(self, h1_inputs, h2_inputs, h3_inputs, filters=(64, 256, 320), units=256,
                  kernel_size=5, dropout=0.2, negative_slope=0.2,
                  feature_activation="leaky_relu",
-                 implementations=("fused", "per_node", "per_node"),
+                 implementations=("im2col", "im2col", "im2col"),
                  inference_implementations=("fused", "fused", "fused"), **kwargs):
         super().__init__(**kwargs)
         self.h1_inputs = [list(map(int, g)) for g in h1_inputs]

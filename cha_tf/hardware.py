@@ -3,9 +3,10 @@
 bfloat16 training (``--precision=mixed_bfloat16``) is only fast where the CPU
 multiplies bfloat16 matrices natively: Intel AMX (``amx_bf16``) or AVX-512 BF16
 (``avx512_bf16``). Elsewhere oneDNN converts to float32 around every product
-and the bf16 mode trains slower than float32: 0.95 against 5.23 samples/s at
-batch 16 on a 2-core AVX2 AMD EPYC (``benchmarks/speed.py`` measures both;
-README, Performance).
+and the bf16 mode trains no faster than float32: on a 2-core AVX2 AMD EPYC
+0.96x float32's samples/s at batch 16 and 1.10x at batch 64 (0.19x before the
+H levels trained through im2col products, whose bf16 convolutions had no fast
+kernel there). ``benchmarks/speed.py`` measures both; README, Performance.
 """
 
 import os
@@ -63,6 +64,6 @@ def bf16_warning(precision, info=None):
         return None
     return (f"--precision=mixed_bfloat16 on a CPU without native bfloat16 products "
             f"({info.get('model') or 'unknown model'}: none of {', '.join(BF16_MATMUL_FLAGS)} "
-            f"in its flags): its bf16 products are emulated and training is likely several "
-            f"times slower than with --precision=float32 (0.18x measured on an AVX2 AMD EPYC); "
-            f"`python benchmarks/speed.py --only=train` times both here")
+            f"in its flags): its bf16 products are emulated and training is likely no faster "
+            f"than with --precision=float32 (0.96x-1.10x measured on an AVX2 AMD EPYC), "
+            f"with bf16 rounding; `python benchmarks/speed.py --only=train` times both here")

@@ -84,7 +84,8 @@ class HierarchicalConv1D(keras.layers.Layer):
         TensorFlow 1 keep probability, i.e. rate 0.2).
       negative_slope: LeakyReLU slope.
       kernel_initializer, bias_initializer: per-node weight initialisers.
-      implementation: ``"per_node"`` (default) runs one convolution per node
+      implementation: ``"per_node"`` (the layer's default; ``HierarchicalEncoder``
+        trains with ``"im2col"``) runs one convolution per node
         over its channels (a slice where they are consecutive, as in H2/H3);
         ``"fused"`` computes all nodes with one batched matrix product over
         zero-padded node inputs (im2col): fewer kernels, the faster for H1's 20
