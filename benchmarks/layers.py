@@ -2,7 +2,7 @@
 
   python benchmarks/layers.py [--batches=16,1] [--frames=20] [--runs=15]
 
-Times each implementation (``per_node``, ``fused``) of the
+Times each implementation (``per_node``, ``fused``, ``im2col``) of the
 full-size H3.6M short encoder's three levels: forward + backward at the
 training batch, forward only at batch 1 (the forecast). Prints the best of
 ``--runs`` per cell; the default of ``HierarchicalEncoder(implementations=)``
