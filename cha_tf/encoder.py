@@ -35,7 +35,7 @@ class HierarchicalEncoder(keras.layers.Layer):
         the defaults are the fastest measured on CPU (``benchmarks/layers.py``,
         ``benchmarks/speed.py``): in training one im2col product per node,
         forward and backward (1.3x faster fp32 training steps than oneDNN's
-        per-node convolutions on a 2-core AVX2 EPYC, ~9x in emulated bf16),
+        per-node convolutions on a 2-core AVX2 EPYC, 6.5x in emulated bf16),
         at inference the fused product, the fewest ops for a forecast.
 
     Example:

@@ -2,11 +2,11 @@
 
 bfloat16 training (``--precision=mixed_bfloat16``) is only fast where the CPU
 multiplies bfloat16 matrices natively: Intel AMX (``amx_bf16``) or AVX-512 BF16
-(``avx512_bf16``). Elsewhere oneDNN converts to float32 around every product
-and the bf16 mode trains no faster than float32: on a 2-core AVX2 AMD EPYC
-0.96x float32's samples/s at batch 16 and 1.10x at batch 64 (0.19x before the
-H levels trained through im2col products, whose bf16 convolutions had no fast
-kernel there). ``benchmarks/speed.py`` measures both; README, Performance.
+(``avx512_bf16``). Elsewhere the bf16 products are emulated and the bf16 mode
+trains no faster than float32: on a 2-core AVX2 AMD EPYC 0.96x float32's
+samples/s at batch 16 and 1.10x at batch 64 (0.19x before the H levels trained
+through im2col products, whose bf16 convolutions had no fast kernel there).
+``benchmarks/speed.py`` measures both; README, Performance.
 """
 
 import os
