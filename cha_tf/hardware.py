@@ -19,7 +19,7 @@ BF16_MATMUL_FLAGS = ("amx_bf16", "avx512_bf16")
 
 
 def cpu_info(path=None):
-    """``{"model": str, "flags": [..], "cores": int}`` of the first CPU listed in ``path``.
+    """``{"model": str, "flags": [..]}`` of the first CPU listed in ``path``.
 
     ``path`` defaults to ``$CHA_CPUINFO`` or ``/proc/cpuinfo`` (the variable lets
     tests and users describe another machine).
@@ -42,8 +42,7 @@ def cpu_info(path=None):
                     break
     except OSError:
         pass
-    return {"model": model or platform.processor() or None, "flags": flags,
-            "cores": os.cpu_count()}
+    return {"model": model or platform.processor() or None, "flags": flags}
 
 
 def bf16_matmul_units(info=None):

@@ -12,6 +12,19 @@ def _consecutive(channels):
     return channels == list(range(channels[0], channels[0] + len(channels)))
 
 
+def _flat_taps(inputs, kernel_size):
+    """im2col: ``[B, T + K - 1, C]`` -> ``[B * T, K * C]``, the K taps side by side."""
+    steps = ops.shape(inputs)[1] - (kernel_size - 1)
+    taps = ops.concatenate([inputs[:, i:i + steps, :] for i in range(kernel_size)], axis=-1)
+    return ops.reshape(taps, (-1, kernel_size * inputs.shape[-1]))
+
+
+def _kernel_gradient(taps, upstream, kernel_shape):
+    """``taps^T @ upstream`` as a ``[K, C, F]`` kernel gradient."""
+    k, c, f = kernel_shape
+    return ops.reshape(ops.matmul(ops.transpose(taps), ops.reshape(upstream, (-1, f))), (k, c, f))
+
+
 @ops.custom_gradient
 def _conv_valid(inputs, kernel):
     """``ops.conv(inputs, kernel, 1, "valid")`` ([B, T + K - 1, C] x [K, C, F]) whose
@@ -25,13 +38,9 @@ def _conv_valid(inputs, kernel):
     def grad(*args, upstream=None):
         if upstream is None:
             (upstream,) = args
-        k, c, f = kernel.shape
-        steps = ops.shape(inputs)[1] - (k - 1)
         d_inputs = ops.conv_transpose(upstream, kernel, strides=1, padding="valid")
-        taps = ops.concatenate([inputs[:, i:i + steps, :] for i in range(k)], axis=-1)
-        d_kernel = ops.matmul(ops.transpose(ops.reshape(taps, (-1, k * c))),
-                              ops.reshape(upstream, (-1, f)))
-        return d_inputs, ops.reshape(d_kernel, (k, c, f))
+        taps = _flat_taps(inputs, kernel.shape[0])
+        return d_inputs, _kernel_gradient(taps, upstream, kernel.shape)
 
     return outputs, grad
 
@@ -46,18 +55,16 @@ def _conv_im2col(inputs, kernel):
     24-33 ms against oneDNN's convolutions' 43-47 ms."""
     k, c, f = kernel.shape
     steps = ops.shape(inputs)[1] - (k - 1)
-    taps = ops.reshape(ops.concatenate([inputs[:, i:i + steps, :] for i in range(k)], axis=-1),
-                       (-1, k * c))
+    taps = _flat_taps(inputs, k)
     flat_kernel = ops.reshape(kernel, (k * c, f))
     outputs = ops.reshape(ops.matmul(taps, flat_kernel), (-1, steps, f))
 
     def grad(*args, upstream=None):
         if upstream is None:
             (upstream,) = args
-        flat_upstream = ops.reshape(upstream, (-1, f))
-        d_kernel = ops.reshape(ops.matmul(ops.transpose(taps), flat_upstream), (k, c, f))
-        d_taps = ops.reshape(ops.matmul(flat_upstream, ops.transpose(flat_kernel)),
-                             (-1, steps, k, c))
+        d_kernel = _kernel_gradient(taps, upstream, kernel.shape)
+        d_taps = ops.reshape(ops.matmul(ops.reshape(upstream, (-1, f)),
+                                        ops.transpose(flat_kernel)), (-1, steps, k, c))
         d_inputs = d_taps[:, :, 0, :]
         d_inputs = ops.pad(d_inputs, [[0, 0], [0, k - 1], [0, 0]])
         for i in range(1, k):
@@ -234,12 +241,12 @@ class HierarchicalConv1D(keras.layers.Layer):
                            for seg in self._node_segments]
         else:
             node_inputs = [self._node_input(inputs, n) for n in range(self.num_nodes)]
-        # The im2col kernel gradient only pays where oneDNN's backward-filter
-        # kernel is slow: bfloat16 (1.2x faster training steps at batch 16; in
-        # float32 it measured no faster, within noise, so float32 keeps autograd's).
         if implementation == "im2col":
             conv = _conv_im2col
         elif training and self.compute_dtype == "bfloat16":
+            # per_node: the im2col kernel gradient only pays where oneDNN's
+            # backward-filter kernel is slow: bfloat16 (1.2x faster training steps
+            # at batch 16; in float32 no faster, so float32 keeps autograd's).
             conv = _conv_valid
         else:
             conv = lambda x, kernel: ops.conv(x, kernel, strides=1, padding="valid")  # noqa: E731

@@ -79,7 +79,7 @@ def test_im2col_kernel_gradient_equals_the_convolutions():
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-5), ("mixed_bfloat16", 4e-2)])
+@pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-5), ("mixed_bfloat16", 2e-2)])
 def test_implementations_share_weights_value_and_gradients(dtype, tolerance):
     """per_node, fused and im2col layers with the same weights: same outputs and
     gradients in training (no dropout) and at inference, including where a node's
@@ -115,8 +115,8 @@ def test_implementations_share_weights_value_and_gradients(dtype, tolerance):
 @pytest.mark.parametrize("groups", [[[0, 1, 2], [3, 4, 5, 6]], [[0, 2], [1, 3, 4]]])
 def test_bfloat16_training_gradients_match_plain_convolutions(groups):
     """A bfloat16 layer in training (im2col kernel gradients) and at inference (plain
-    convolutions; no dropout here, so the same function) agree to bfloat16 rounding
-    (up to 0.025 of a tensor's largest value over 40 initialisations: a few bf16 ulps)."""
+    convolutions; no dropout here, so the same function) agree to bfloat16 rounding.
+    Seeded: unseeded, 1 initialisation in 25 exceeded 0.02 (0.025 at worst in 40)."""
     import keras
     import tensorflow as tf
     keras.utils.set_random_seed(0)
@@ -136,4 +136,4 @@ def test_bfloat16_training_gradients_match_plain_convolutions(groups):
     assert len(fast) == 2 + 2 * len(groups)
     for a, b in zip(fast, plain):
         a, b = np.asarray(tf.cast(a, "float32")), np.asarray(tf.cast(b, "float32"))
-        assert np.abs(a - b).max() <= 4e-2 * np.abs(b).max()
+        assert np.abs(a - b).max() <= 2e-2 * np.abs(b).max()
