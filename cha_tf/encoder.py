@@ -35,8 +35,12 @@ class HierarchicalEncoder(keras.layers.Layer):
         the defaults are the fastest measured on CPU (``benchmarks/layers.py``,
         ``benchmarks/speed.py``): in training one im2col product per node,
         forward and backward (1.3x faster fp32 training steps than oneDNN's
-        per-node convolutions on a 2-core AVX2 EPYC, 6.5x in emulated bf16),
-        at inference the fused product, the fewest ops for a forecast.
+        per-node convolutions on a 2-core AVX2 EPYC, 6.5x in emulated bf16);
+        at inference the fused product for H1 (20 small nodes, one product)
+        and one im2col product per node for H2 / H3, whose weights it reads
+        in place where the fused product first stacks them into one tensor
+        (a copy of 16 MB per encoder and forecast): batch-1 forecasts 9%
+        faster with XLA and 1.9x without it on the EPYC.
 
     Example:
       >>> from cha_tf.skeleton import H36M, build_hierarchy
@@ -50,7 +54,7 @@ class HierarchicalEncoder(keras.layers.Layer):
                  kernel_size=5, dropout=0.2, negative_slope=0.2,
                  feature_activation="leaky_relu",
                  implementations=("im2col", "im2col", "im2col"),
-                 inference_implementations=("fused", "fused", "fused"), **kwargs):
+                 inference_implementations=("fused", "im2col", "im2col"), **kwargs):
         super().__init__(**kwargs)
         self.h1_inputs = [list(map(int, g)) for g in h1_inputs]
         self.h2_inputs = [list(map(int, g)) for g in h2_inputs]

@@ -5,6 +5,7 @@ from keras import ops
 
 from cha_tf.cem_encoder import ConvEncoder2D
 from cha_tf.encoder import HierarchicalEncoder
+from cha_tf.layers import IMPLEMENTATIONS
 from cha_tf.losses import d_loss, l2_penalty
 from cha_tf.skeleton import build_hierarchy, get_skeleton
 
@@ -56,6 +57,12 @@ class CHA(keras.Model):
       precision: ``"float32"`` or ``"mixed_bfloat16"`` (encoders and decoder
         compute in bfloat16 with float32 variables; the seed, the rollout
         buffer and the residual sums of Eq. 5 stay float32).
+      implementations, inference_implementations: per H level (H1, H2, H3),
+        the ``HierarchicalConv1D`` implementation both CHM encoders use in
+        training and at inference (``"per_node"``, ``"fused"``, ``"im2col"``:
+        the same function, different speed); ``None`` keeps
+        ``HierarchicalEncoder``'s defaults, the fastest measured on CPU
+        (``benchmarks/layers.py`` times them per level on your machine).
 
     Example:
       >>> model = CHA(skeleton="h36m")
@@ -67,7 +74,8 @@ class CHA(keras.Model):
                  horizon=25, filters=(64, 256, 320), feature_units=256, decoder_units=256,
                  kernel_size=5, dropout=0.2, negative_slope=0.2, eta=0.9, l2=1e-5,
                  distance="l2", encoder_type="chm", rollout="unrolled", reuse_convolutions=True,
-                 precision="float32", **kwargs):
+                 precision="float32", implementations=None, inference_implementations=None,
+                 **kwargs):
         # The model's own computations (buffer, residual sums) are float32 even
         # under a global mixed policy; `precision` sets its sub-layers' policy.
         kwargs.pop("dtype", None)
@@ -104,6 +112,20 @@ class CHA(keras.Model):
         self.rollout = rollout
         self.num_dims = len(self.used_dims)
 
+        self.implementations = None if implementations is None else list(implementations)
+        self.inference_implementations = (None if inference_implementations is None
+                                          else list(inference_implementations))
+        chosen = {k: v for k, v in (("implementations", self.implementations),
+                                    ("inference_implementations",
+                                     self.inference_implementations)) if v is not None}
+        if chosen and encoder_type != "chm":
+            raise ValueError(f"{', '.join(chosen)} choose the H levels' implementations of the "
+                             f"'chm' encoder; encoder_type={encoder_type!r} has none")
+        for name, value in chosen.items():
+            bad = [v for v in value if v not in IMPLEMENTATIONS]
+            if len(value) != 3 or bad:
+                raise ValueError(f"{name} must be 3 of {IMPLEMENTATIONS} (H1, H2, H3), "
+                                 f"got {value}")
         if encoder_type == "chm":
             h = build_hierarchy(sk, self.used_dims)
             self.hierarchy = h
@@ -113,7 +135,7 @@ class CHA(keras.Model):
                     h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=self.filters,
                     units=self.feature_units, kernel_size=self.kernel_size,
                     dropout=self.dropout, negative_slope=self.negative_slope, name=name,
-                    dtype=precision)
+                    dtype=precision, **chosen)
         elif encoder_type == "cem":
             def make(name):
                 return ConvEncoder2D(units=self.feature_units, dropout=self.dropout,
@@ -240,7 +262,8 @@ class CHA(keras.Model):
             "negative_slope": self.negative_slope, "eta": self.eta, "l2": self.l2,
             "distance": self.distance, "encoder_type": self.encoder_type,
             "rollout": self.rollout, "reuse_convolutions": self.reuse_convolutions,
-            "precision": self.precision,
+            "precision": self.precision, "implementations": self.implementations,
+            "inference_implementations": self.inference_implementations,
         }
 
     @classmethod

@@ -176,7 +176,8 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
       checkpoint: a step number (``ckpt-N``), a checkpoint path, or None for
         the latest.
       model_overrides: CHA arguments that change how, not what, it computes
-        (``precision``, ``reuse_convolutions``, ``rollout``).
+        (``precision``, ``reuse_convolutions``, ``rollout``, ``implementations``,
+        ``inference_implementations``).
 
     Returns:
       ``(model, stats_dict, config, checkpoint_path)``.
@@ -188,7 +189,8 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
     config = read_run_config(model_dir)
     stats = read_stats(model_dir)
     overrides = dict(model_overrides or {})
-    allowed = {"precision", "reuse_convolutions", "rollout"}
+    allowed = {"precision", "reuse_convolutions", "rollout", "implementations",
+               "inference_implementations"}
     if set(overrides) - allowed:
         raise ValueError(f"model_overrides may only set {sorted(allowed)}, got {sorted(overrides)}")
     model = CHA.from_config({**config["model"], **overrides})

@@ -126,3 +126,7 @@ def test_xla_and_bf16_exports(tiny_run, tmp_path):
     assert 0 < err < 0.1 * np.max(np.abs(want - x[:, -1:])) + 0.05
     with pytest.raises(ValueError, match="model_overrides"):
         run_config.load_run(tiny_run, model_overrides={"filters": (1, 1, 1)})
+    per_node, _, _, _ = run_config.load_run(
+        tiny_run, model_overrides={"inference_implementations": ["per_node"] * 3})
+    assert per_node.long_encoder.h2.inference_implementation == "per_node"
+    assert np.max(np.abs(keras_predictor(per_node)(x) - want)) < 1e-5

@@ -244,16 +244,49 @@ def test_mixed_bfloat16_precision():
 
 
 def test_training_and_inference_implementations_compute_the_same_function():
-    """Training runs per-node convolutions and a flat FC, inference the fused
-    product and a per-frame FC (defaults): the same function up to rounding."""
+    """Training runs im2col products and a flat FC, inference the fused product
+    for H1 and a per-frame FC (defaults): the same function up to rounding."""
     model = CHA(**SMALL, dropout=0.0, reuse_convolutions=False)
     x = _x(54)
     model(x)
     _randomize(model)
-    assert model.short_encoder.h2.implementation != model.short_encoder.h2.inference_implementation
+    assert model.short_encoder.h1.implementation != model.short_encoder.h1.inference_implementation
     trained, inferred = np.asarray(model(x, training=True)), np.asarray(model(x))
     assert np.abs(trained - x[:, -1:]).max() > 1.0  # the rollout does move
     np.testing.assert_allclose(trained, inferred, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("reuse", [True, False])
+def test_cha_implementations_choose_the_levels_and_keep_the_function(reuse):
+    """CHA(implementations=, inference_implementations=) reach both encoders'
+    levels, survive the config round trip and change the speed, not the forecast."""
+    x = _x(54)
+    default = CHA(**SMALL, dropout=0.0, reuse_convolutions=reuse)
+    default(x)
+    _randomize(default)
+    chosen = dict(implementations=["per_node", "fused", "per_node"],
+                  inference_implementations=["per_node", "per_node", "fused"])
+    other = CHA(**SMALL, dropout=0.0, reuse_convolutions=reuse, **chosen)
+    other(x)
+    _copy_weights(default, other)
+    for encoder in (other.long_encoder, other.short_encoder):
+        assert [lvl.implementation for lvl in encoder.levels] == chosen["implementations"]
+        assert ([lvl.inference_implementation for lvl in encoder.levels]
+                == chosen["inference_implementations"])
+    assert CHA.from_config(other.get_config()).short_encoder.h3.inference_implementation == "fused"
+    assert default.get_config()["inference_implementations"] is None
+    for training in (False, True):
+        np.testing.assert_allclose(np.asarray(other(x, training=training)),
+                                   np.asarray(default(x, training=training)), atol=1e-5, rtol=0)
+
+
+def test_cha_implementations_errors_name_the_argument():
+    with pytest.raises(ValueError, match="inference_implementations must be 3 of"):
+        CHA(**SMALL, inference_implementations=["fused", "im2col"])
+    with pytest.raises(ValueError, match="implementations must be 3 of.*'conv'"):
+        CHA(**SMALL, implementations=["fused", "im2col", "conv"])
+    with pytest.raises(ValueError, match="'chm' encoder; encoder_type='cem'"):
+        CHA(encoder_type="cem", implementations=["fused"] * 3)
 
 
 def test_inference_feature_is_the_dense_layer_per_frame():
