@@ -1,7 +1,8 @@
 """Speed benchmark: training throughput, matmul roofline, forecast latency, memory.
 
   python benchmarks/speed.py --output_json=speed.json [--train_steps=10] [--skip_cem]
-      [--only=matmul,train,latency,bandwidth,memory,frozen] [--precisions=float32,mixed_bfloat16]
+      [--only=matmul,train,latency,bandwidth,memory,frozen,inference]
+      [--precisions=float32,mixed_bfloat16] [--inference_sets=fused/fused/fused,...]
       [--batches=16,64] [--threads=N] [--inter_op_threads=N] [--thread_settings=0:1,1:2]
 
 Everything is measured in one run on the same machine, so the ratios printed are
@@ -34,7 +35,16 @@ _LATENCY_RUNS = flags.DEFINE_integer("latency_runs", 30, "Timed forecasts per la
 _SKIP_CEM = flags.DEFINE_bool("skip_cem", False, "Skip the (slow, 177 M-parameter) CEM model.")
 _ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, latency (includes bandwidth), "
                          "bandwidth, memory (the default: all of these), frozen (not by "
-                         "default: batch-1 forecasts with the weights frozen into the graph).")
+                         "default: batch-1 forecasts with the weights frozen into the graph), "
+                         "inference (not by default: forecasts per --inference_sets, "
+                         "interleaved).")
+_INFERENCE_SETS = flags.DEFINE_list(
+    "inference_sets", ["fused/fused/fused", "fused/im2col/im2col"],
+    "With --only=inference: the H1/H2/H3 inference implementations to compare, each "
+    "'H1/H2/H3' of per_node, fused, im2col.")
+_INFERENCE_ROUNDS = flags.DEFINE_integer(
+    "inference_rounds", 8, "With --only=inference: rounds of timed calls alternating "
+    "between the sets (5 at batch 1 and 2 at batch 64 per set and graph each round).")
 _PRECISIONS = flags.DEFINE_list("precisions", ["float32", "mixed_bfloat16"],
                                 "CHA precisions to time (training and latency).")
 _BATCHES = flags.DEFINE_list("batches", ["16", "64"], "CHA training batch sizes to time.")
@@ -314,6 +324,66 @@ def frozen_latency(runs, precisions, implementations=("fused", "per_node")):
     return out
 
 
+def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2):
+    """Forecast time per set of inference implementations, interleaved.
+
+    One fp32 CHA per set (same weights), each as a ``tf.function`` and an
+    XLA-compiled one; the timed calls (batch 1, and batch 64 for throughput)
+    alternate between the sets in ``rounds`` rounds, so a shared machine's
+    drift falls on every set alike. Medians over all rounds, and the largest
+    difference of each set's forecast from the first set's.
+    """
+    import keras
+    import numpy as np
+    import tensorflow as tf
+
+    from cha_tf.model import CHA
+    rng = np.random.RandomState(0)
+    inputs = {b: tf.constant(rng.normal(size=(b, 50, 54)).astype("float32")) for b in (1, 64)}
+    cases = [("tf_function", 1), ("xla", 1), ("tf_function", 64), ("xla", 64)]
+    fns, out, reference = {}, {}, None
+    for levels in sets:
+        keras.utils.set_random_seed(0)
+        model = CHA(inference_implementations=levels)
+        model.build((None, 50, 54))
+        for mode in ("tf_function", "xla"):
+            fns[levels, mode] = tf.function(lambda x, m=model: m(x, training=False),
+                                            jit_compile=mode == "xla")
+        y = fns[levels, "xla"](inputs[1]).numpy()
+        reference = y if reference is None else reference
+        out[f"{'/'.join(levels)}_max_abs_diff"] = float(np.abs(y - reference).max())
+        for mode, b in cases:
+            fns[levels, mode](inputs[b]).numpy()  # compile, warm up
+    times = {(levels, mode, b): [] for levels in sets for mode, b in cases}
+    for _ in range(rounds):
+        for levels in sets:
+            for mode, b in cases:
+                fn, x = fns[levels, mode], inputs[b]
+                for _ in range(runs_b1 if b == 1 else runs_b64):
+                    t = time.perf_counter()
+                    fn(x).numpy()
+                    times[levels, mode, b].append(time.perf_counter() - t)
+    for (levels, mode, b), ts in times.items():
+        name = "/".join(levels)
+        if b == 1:
+            out[f"{name}_{mode}_b1_ms"] = 1e3 * float(np.median(ts))
+        else:
+            out[f"{name}_{mode}_b64_forecasts_per_s"] = 64 / float(np.median(ts))
+    return out
+
+
+def parse_inference_sets(values):
+    from cha_tf.layers import IMPLEMENTATIONS
+    sets = []
+    for value in values:
+        levels = tuple(value.split("/"))
+        if len(levels) != 3 or set(levels) - set(IMPLEMENTATIONS):
+            raise app.UsageError(f"--inference_sets: {value!r} is not H1/H2/H3 of "
+                                 f"{', '.join(IMPLEMENTATIONS)}")
+        sets.append(levels)
+    return sets
+
+
 def training_run_memory(iterations=20):
     """Peak RSS of a real `train.py` run (synthetic data, full model, default flags).
 
@@ -418,7 +488,7 @@ def add_fractions(train, matmul, infix="_of_"):
                     train[f"{key}_b{batch}"] * per_sample / matmul[dtype])
 
 
-ONLY_CHOICES = ("matmul", "train", "latency", "bandwidth", "memory", "frozen")
+ONLY_CHOICES = ("matmul", "train", "latency", "bandwidth", "memory", "frozen", "inference")
 
 
 def main(argv):
@@ -427,6 +497,7 @@ def main(argv):
     if unknown:
         raise app.UsageError(f"--only: unknown {', '.join(unknown)}; choose from "
                              f"{', '.join(ONLY_CHOICES)}")
+    inference_sets = parse_inference_sets(_INFERENCE_SETS.value)
     settings = parse_thread_settings(_THREAD_SETTINGS.value)
     if settings:
         return main_thread_settings(settings)
@@ -502,6 +573,11 @@ def main(argv):
     if "frozen" in only:
         result["frozen"] = frozen_latency(_LATENCY_RUNS.value, _PRECISIONS.value)
         for k, v in result["frozen"].items():
+            print(f"{k}: {v:.3g}", flush=True)
+    if "inference" in only:
+        result["inference_implementations"] = inference_implementations_ab(
+            inference_sets, rounds=_INFERENCE_ROUNDS.value)
+        for k, v in result["inference_implementations"].items():
             print(f"{k}: {v:.3g}", flush=True)
     if "memory" in only:
         result["memory"] = training_run_memory()

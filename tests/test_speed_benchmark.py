@@ -11,6 +11,8 @@ from conftest import run_script
     (["--thread_settings=-1:2"], "INTRA must be >= 0"),
     (["--thread_settings=1:2", "--only=memory"], "compares matmul, train and latency only"),
     (["--only=matmul,latncy"], "--only: unknown latncy"),
+    (["--only=inference", "--inference_sets=fused/im2col"], "'fused/im2col' is not H1/H2/H3"),
+    (["--only=inference", "--inference_sets=fused/im2col/conv"], "is not H1/H2/H3 of per_node"),
 ])
 def test_bad_thread_settings_are_usage_errors(flags, message):
     proc = run_script(["benchmarks/speed.py"] + flags, check=False, timeout=120)
@@ -81,3 +83,20 @@ def test_frozen_forecast_computes_the_same_function(tmp_path):
         assert r[f"frozen_float32_{impl}_max_abs_diff"] < 1e-5
         for graph in ("tf_function", "frozen", "xla"):
             assert r[f"{graph}_float32_{impl}_b1_ms"] > 0
+
+
+def test_inference_sets_compute_the_same_function(tmp_path):
+    """--only=inference: each set of inference implementations is timed in every graph
+    and batch, and forecasts what the first set does (within 1e-5 in float32)."""
+    import json
+    out = tmp_path / "speed.json"
+    run_script(["benchmarks/speed.py", "--only=inference", "--inference_rounds=1",
+                "--inference_sets=fused/fused/fused,per_node/im2col/per_node",
+                f"--output_json={out}"], timeout=900)
+    r = json.load(open(out))["inference_implementations"]
+    assert r["fused/fused/fused_max_abs_diff"] == 0
+    assert r["per_node/im2col/per_node_max_abs_diff"] < 1e-5
+    for name in ("fused/fused/fused", "per_node/im2col/per_node"):
+        for graph in ("tf_function", "xla"):
+            assert r[f"{name}_{graph}_b1_ms"] > 0
+            assert r[f"{name}_{graph}_b64_forecasts_per_s"] > 0
