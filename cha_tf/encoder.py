@@ -39,8 +39,9 @@ class HierarchicalEncoder(keras.layers.Layer):
         at inference the fused product for H1 (20 small nodes, one product)
         and one im2col product per node for H2 / H3, whose weights it reads
         in place where the fused product first stacks them into one tensor
-        (a copy of 16 MB per encoder and forecast): batch-1 forecasts 9%
-        faster with XLA and 1.9x without it on the EPYC.
+        (a copy of 16 MB per encoder and forecast): on the EPYC batch-1
+        forecasts 1.15x faster with XLA and 2x without it, batch-64 XLA
+        throughput 0.89x (``benchmarks/speed.py --only=inference``).
 
     Example:
       >>> from cha_tf.skeleton import H36M, build_hierarchy
