@@ -3,7 +3,7 @@
 import keras
 from keras import ops
 
-from cha_tf.layers import HierarchicalConv1D
+from cha_tf.layers import IMPLEMENTATIONS, HierarchicalConv1D
 
 __all__ = ["HierarchicalEncoder", "channel_groups"]
 
@@ -72,8 +72,9 @@ class HierarchicalEncoder(keras.layers.Layer):
         self.inference_implementations = tuple(inference_implementations)
         for name, value in (("implementations", self.implementations),
                             ("inference_implementations", self.inference_implementations)):
-            if len(value) != 3:
-                raise ValueError(f"{name} must hold 3 values (H1, H2, H3), got {list(value)}")
+            if len(value) != 3 or set(value) - set(IMPLEMENTATIONS):
+                raise ValueError(f"{name} must be 3 of {IMPLEMENTATIONS} (H1, H2, H3), "
+                                 f"got {list(value)}")
         common = dict(kernel_size=self.kernel_size, dropout=self.dropout,
                       negative_slope=self.negative_slope, dtype=self.dtype_policy)
         impl, infer = self.implementations, self.inference_implementations

@@ -5,7 +5,6 @@ from keras import ops
 
 from cha_tf.cem_encoder import ConvEncoder2D
 from cha_tf.encoder import HierarchicalEncoder
-from cha_tf.layers import IMPLEMENTATIONS
 from cha_tf.losses import d_loss, l2_penalty
 from cha_tf.skeleton import build_hierarchy, get_skeleton
 
@@ -115,17 +114,13 @@ class CHA(keras.Model):
         self.implementations = None if implementations is None else list(implementations)
         self.inference_implementations = (None if inference_implementations is None
                                           else list(inference_implementations))
+        # Validated by HierarchicalEncoder, which they are passed to.
         chosen = {k: v for k, v in (("implementations", self.implementations),
                                     ("inference_implementations",
                                      self.inference_implementations)) if v is not None}
         if chosen and encoder_type != "chm":
             raise ValueError(f"{', '.join(chosen)} choose the H levels' implementations of the "
                              f"'chm' encoder; encoder_type={encoder_type!r} has none")
-        for name, value in chosen.items():
-            bad = [v for v in value if v not in IMPLEMENTATIONS]
-            if len(value) != 3 or bad:
-                raise ValueError(f"{name} must be 3 of {IMPLEMENTATIONS} (H1, H2, H3), "
-                                 f"got {value}")
         if encoder_type == "chm":
             h = build_hierarchy(sk, self.used_dims)
             self.hierarchy = h
