@@ -7,7 +7,7 @@ import os
 from data_utils.datasets import dataset_family, parse_actions
 
 __all__ = ["load_published", "published_rows", "published_average", "comparison_tables",
-           "render_markdown", "render_terminal"]
+           "paper_gaps", "render_markdown", "render_terminal"]
 
 _PUBLISHED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "published_results.json")
 
@@ -100,6 +100,54 @@ def comparison_tables(result, baselines=None):
     return tables
 
 
+def paper_gaps(result, model="CHA"):
+    """Every cell of ``result``'s scored actions against the paper's ``model`` rows.
+
+    A cell (action, horizon where the paper has a value) is met when the
+    result's error rounded to 0.01, the paper's precision, is at or below the
+    paper's. For each miss, ``gap`` is the difference and ``gap_se`` that
+    difference in standard errors of the result's mean over windows (None
+    without a standard error): a scale for the gap, not a test. The paper scored
+    the same windows and did not publish its per-window errors, so the paired
+    comparison a test needs cannot be made; an unpaired one overstates its
+    uncertainty (zero-velocity misses some of the paper's H3.6M cells by only
+    about one standard error).
+
+    Returns ``{"model", "cells", "met", "missed": [{"action", "ms", "value",
+    "paper", "gap", "gap_se"}]}`` (``cells`` 0 where the paper has no such rows,
+    e.g. on synthetic data).
+    """
+    horizons = result["horizons_ms"]
+    cells, met, missed = 0, 0, []
+    for action, entry in result["actions"].items():
+        row = published_rows(result["dataset"], action, horizons).get(model)
+        if row is None:
+            continue
+        stderr = entry.get("stderr") or [None] * len(horizons)
+        for ms, value, paper, se in zip(horizons, entry["mean"], row[0], stderr):
+            if paper is None or value is None or math.isnan(value):
+                continue
+            cells += 1
+            if round(value, 2) <= paper:
+                met += 1
+                continue
+            missed.append({"action": action, "ms": ms, "value": value, "paper": paper,
+                           "gap": value - paper,
+                           "gap_se": (value - paper) / se if se else None})
+    return {"model": model, "cells": cells, "met": met, "missed": missed}
+
+
+def _gap_summary(gaps):
+    """One sentence on ``paper_gaps``: how many cells are met, how far the misses are."""
+    text = (f"{gaps['met']} of {gaps['cells']} cells of the paper's {gaps['model']} rows met "
+            "(error rounded to 0.01 at or below the paper's)")
+    ses = [m["gap_se"] for m in gaps["missed"] if m["gap_se"] is not None]
+    if ses:
+        text += (f"; the {len(gaps['missed'])} misses lie {min(ses):.2f} to {max(ses):.2f} "
+                 "standard errors (of this model's mean over the windows) above the paper")
+    return text
+
+
 def _best(rows, j):
     vals = [r[1][j] for r in rows if r[1][j] is not None and not math.isnan(r[1][j])]
     return min(vals) if vals else None
@@ -127,6 +175,19 @@ def render_markdown(result, baselines=None, title=None):
                      for j, v in enumerate(values)]
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines += [""] + [f"{n}" for n in notes] + ([""] if notes else [])
+    gaps = paper_gaps(result)
+    if gaps["cells"]:
+        lines += [f"## against the paper's {gaps['model']} rows", "", _gap_summary(gaps) + ".", ""]
+        if gaps["missed"]:
+            lines += ["The gap in standard errors is a scale, not a test: the paper scored the "
+                      "same windows but did not publish its per-window errors.", "",
+                      "| action | horizon | this model | paper | gap | gap / standard error |",
+                      "|---|---|---|---|---|---|"]
+            lines += [f"| {m['action']} | {m['ms']} ms | {m['value']:.3f} | {m['paper']:.2f} | "
+                      f"{m['gap']:+.3f} | "
+                      + ("n/a" if m["gap_se"] is None else f"{m['gap_se']:.2f}") + " |"
+                      for m in gaps["missed"]]
+            lines.append("")
     if result.get("skipped"):
         lines += ["## not scored", ""] + [f"- {a}: {why}" for a, why in result["skipped"].items()] + [""]
     if result.get("missing_files"):
@@ -150,6 +211,9 @@ def render_terminal(result, baselines=None):
                 cells.append(f"{'n/a':>7} " if v is None else f"{v:7.3f}{mark}")
             out.append(f"{label:<{width}}" + "".join(cells))
         out += [f"  {n}" for n in notes]
+    gaps = paper_gaps(result)
+    if gaps["cells"]:
+        out.append(f"\nagainst the paper: {_gap_summary(gaps)}")
     if result.get("skipped"):
         out.append("\nnot scored: " + "; ".join(f"{a} ({why})" for a, why in result["skipped"].items()))
     return "\n".join(out)

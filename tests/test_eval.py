@@ -6,7 +6,8 @@ import pytest
 
 import data_utils
 from conftest import run_script
-from data_utils.report import comparison_tables, load_published, published_average, published_rows
+from data_utils.report import (comparison_tables, load_published, paper_gaps, published_average,
+                               published_rows, render_markdown, render_terminal)
 
 
 def test_baseline_json_and_markdown_format(tmp_path):
@@ -147,6 +148,37 @@ def test_paper_average_over_the_scored_actions():
                           if r["dataset"] == "h36m" and r["action"] != "average"})
     assert len(all_actions) == 15
     assert not any("scored actions" in label for label in labels(all_actions))
+
+
+def test_paper_gaps_count_the_cells_met_and_scale_the_misses():
+    """#9: each cell of the paper's CHA rows is met when the error rounded to 0.01
+    is at or below it; a miss carries its gap and the gap in standard errors."""
+    horizons = [80, 160, 320, 400, 560, 720, 840, 1000]
+    paper = published_rows("h36m", "walking", horizons)["CHA"][0]
+    assert paper == [0.27, 0.45, 0.65, 0.74, 0.84, None, 0.91, 0.92]
+    walking = {"mean": [0.274, 0.456, 0.60, 0.74, 0.84, 5.0, 0.91, 0.95],
+               "stderr": [0.02, 0.03, 0.04, 0.04, 0.05, 0.06, 0.06, 0.06]}
+    eating = {"mean": [0.21] + [0.1] * 7}  # no standard errors
+    result = {"dataset": "h36m", "model": "m", "protocol": "srnn8", "horizons_ms": horizons,
+              "actions": {"walking": walking, "eating": eating}, "average": {}}
+    gaps = paper_gaps(result)
+    # walking: 7 cells (no paper value at 720 ms, so its 5.0 is not a miss); eating: 7.
+    assert gaps["cells"] == 14 and gaps["met"] == 11
+    missed = {(m["action"], m["ms"]): m for m in gaps["missed"]}
+    assert sorted(missed) == [("eating", 80), ("walking", 160), ("walking", 1000)]
+    assert missed[("walking", 1000)]["gap"] == pytest.approx(0.03)
+    assert missed[("walking", 1000)]["gap_se"] == pytest.approx(0.5)
+    assert missed[("walking", 160)]["gap_se"] == pytest.approx(0.2)
+    assert missed[("eating", 80)]["gap_se"] is None
+    md = render_markdown(result)
+    assert "## against the paper's CHA rows" in md and "11 of 14 cells" in md
+    assert "| walking | 1000 ms | 0.950 | 0.92 | +0.030 | 0.50 |" in md
+    assert "| eating | 80 ms | 0.210 | 0.20 | +0.010 | n/a |" in md
+    assert "0.20 to 0.50 standard errors" in render_terminal(result)
+    # No paper rows (synthetic data): no section.
+    synthetic = dict(result, dataset="synthetic")
+    assert paper_gaps(synthetic)["cells"] == 0
+    assert "against the paper" not in render_markdown(synthetic)
 
 
 @pytest.mark.realdata
