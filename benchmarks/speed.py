@@ -41,7 +41,8 @@ _ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, latency (includ
 _INFERENCE_SETS = flags.DEFINE_list(
     "inference_sets", ["fused/fused/fused", "fused/im2col/im2col"],
     "With --only=inference: the H1/H2/H3 inference implementations to compare, each "
-    "'H1/H2/H3' of per_node, fused, im2col.")
+    "'H1/H2/H3' of per_node, fused, im2col, optionally followed by ':full' (every rollout "
+    "step recomputes the whole short window: CHA(reuse_convolutions=False)).")
 _INFERENCE_ROUNDS = flags.DEFINE_integer(
     "inference_rounds", 8, "With --only=inference: rounds of timed calls alternating "
     "between the sets (5 at batch 1 and 2 at batch 64 per set and graph each round).")
@@ -212,6 +213,11 @@ def latency(runs, precisions, matmul_flops=None):
                 loaded = tf.saved_model.load(
                     export_model(model, stats, "h36m", d, jit_compile=jit))
                 serve = loaded.signatures["serving_default"]
+                # The first forecast of a freshly loaded SavedModel: graph set-up
+                # and, under XLA, the compilation for this batch size.
+                t = time.perf_counter()
+                serve(seed=tf.constant(raw1))["prediction"].numpy()
+                out[f"saved_model_{tag}_first_call_b1_s"] = time.perf_counter() - t
                 out[f"saved_model_{tag}_b1_ms"] = 1e3 * _median_time(
                     lambda: serve(seed=tf.constant(raw1))["prediction"].numpy(), runs)
                 t = _median_time(lambda: serve(seed=tf.constant(raw64))["prediction"].numpy(),
@@ -327,7 +333,8 @@ def frozen_latency(runs, precisions, implementations=("fused", "per_node")):
 def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2):
     """Forecast time per set of inference implementations, interleaved.
 
-    One fp32 CHA per set (same weights), each as a ``tf.function`` and an
+    One fp32 CHA per set (same weights; ``sets`` from ``parse_inference_sets``:
+    ``(levels, reuse_convolutions)``), each as a ``tf.function`` and an
     XLA-compiled one; the timed calls (batch 1, and batch 64 for throughput)
     alternate between the sets in ``rounds`` rounds, so a shared machine's
     drift falls on every set alike. Medians over all rounds, and the largest
@@ -342,29 +349,30 @@ def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2):
     inputs = {b: tf.constant(rng.normal(size=(b, 50, 54)).astype("float32")) for b in (1, 64)}
     cases = [("tf_function", 1), ("xla", 1), ("tf_function", 64), ("xla", 64)]
     fns, out, reference = {}, {}, None
-    for levels in sets:
+    for spec in sets:
+        levels, reuse = spec
         keras.utils.set_random_seed(0)
-        model = CHA(inference_implementations=levels)
+        model = CHA(inference_implementations=levels, reuse_convolutions=reuse)
         model.build((None, 50, 54))
         for mode in ("tf_function", "xla"):
-            fns[levels, mode] = tf.function(lambda x, m=model: m(x, training=False),
-                                            jit_compile=mode == "xla")
-        y = fns[levels, "xla"](inputs[1]).numpy()
+            fns[spec, mode] = tf.function(lambda x, m=model: m(x, training=False),
+                                          jit_compile=mode == "xla")
+        y = fns[spec, "xla"](inputs[1]).numpy()
         reference = y if reference is None else reference
-        out[f"{'/'.join(levels)}_max_abs_diff"] = float(np.abs(y - reference).max())
+        out[f"{_set_name(*spec)}_max_abs_diff"] = float(np.abs(y - reference).max())
         for mode, b in cases:
-            fns[levels, mode](inputs[b]).numpy()  # compile, warm up
-    times = {(levels, mode, b): [] for levels in sets for mode, b in cases}
+            fns[spec, mode](inputs[b]).numpy()  # compile, warm up
+    times = {(spec, mode, b): [] for spec in sets for mode, b in cases}
     for _ in range(rounds):
-        for levels in sets:
+        for spec in sets:
             for mode, b in cases:
-                fn, x = fns[levels, mode], inputs[b]
+                fn, x = fns[spec, mode], inputs[b]
                 for _ in range(runs_b1 if b == 1 else runs_b64):
                     t = time.perf_counter()
                     fn(x).numpy()
-                    times[levels, mode, b].append(time.perf_counter() - t)
-    for (levels, mode, b), ts in times.items():
-        name = "/".join(levels)
+                    times[spec, mode, b].append(time.perf_counter() - t)
+    for (spec, mode, b), ts in times.items():
+        name = _set_name(*spec)
         if b == 1:
             out[f"{name}_{mode}_b1_ms"] = 1e3 * float(np.median(ts))
         else:
@@ -372,15 +380,26 @@ def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2):
     return out
 
 
+def _set_name(levels, reuse):
+    return "/".join(levels) + ("" if reuse else ":full")
+
+
 def parse_inference_sets(values):
+    """``--inference_sets`` values -> ``[(levels, reuse_convolutions)]``."""
     from cha_tf.layers import IMPLEMENTATIONS
     sets = []
     for value in values:
-        levels = tuple(value.split("/"))
+        spec, _, mode = value.partition(":")
+        levels = tuple(spec.split("/"))
         if len(levels) != 3 or set(levels) - set(IMPLEMENTATIONS):
             raise app.UsageError(f"--inference_sets: {value!r} is not H1/H2/H3 of "
                                  f"{', '.join(IMPLEMENTATIONS)}")
-        sets.append(levels)
+        if mode not in ("", "full"):
+            raise app.UsageError(f"--inference_sets: {value!r}: after ':' only 'full' "
+                                 "(recompute every window) is allowed")
+        if (levels, mode != "full") in sets:
+            raise app.UsageError(f"--inference_sets: {value!r} is given twice")
+        sets.append((levels, mode != "full"))
     return sets
 
 

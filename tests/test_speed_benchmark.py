@@ -13,6 +13,9 @@ from conftest import run_script
     (["--only=matmul,latncy"], "--only: unknown latncy"),
     (["--only=inference", "--inference_sets=fused/im2col"], "'fused/im2col' is not H1/H2/H3"),
     (["--only=inference", "--inference_sets=fused/im2col/conv"], "is not H1/H2/H3 of per_node"),
+    (["--only=inference", "--inference_sets=fused/im2col/im2col:fast"], "only 'full'"),
+    (["--only=inference", "--inference_sets=fused/im2col/im2col,fused/im2col/im2col"],
+     "'fused/im2col/im2col' is given twice"),
 ])
 def test_bad_thread_settings_are_usage_errors(flags, message):
     proc = run_script(["benchmarks/speed.py"] + flags, check=False, timeout=120)
@@ -86,17 +89,18 @@ def test_frozen_forecast_computes_the_same_function(tmp_path):
 
 
 def test_inference_sets_compute_the_same_function(tmp_path):
-    """--only=inference: each set of inference implementations is timed in every graph
-    and batch, and forecasts what the first set does (within 1e-5 in float32)."""
+    """--only=inference: each set of inference implementations (':full': without the
+    sliding reuse) is timed in every graph and batch, and forecasts what the first
+    set does (within 1e-5 in float32)."""
     import json
     out = tmp_path / "speed.json"
     run_script(["benchmarks/speed.py", "--only=inference", "--inference_rounds=1",
-                "--inference_sets=fused/fused/fused,per_node/im2col/per_node",
+                "--inference_sets=fused/fused/fused,per_node/im2col/per_node:full",
                 f"--output_json={out}"], timeout=900)
     r = json.load(open(out))["inference_implementations"]
     assert r["fused/fused/fused_max_abs_diff"] == 0
-    assert r["per_node/im2col/per_node_max_abs_diff"] < 1e-5
-    for name in ("fused/fused/fused", "per_node/im2col/per_node"):
+    assert r["per_node/im2col/per_node:full_max_abs_diff"] < 1e-5
+    for name in ("fused/fused/fused", "per_node/im2col/per_node:full"):
         for graph in ("tf_function", "xla"):
             assert r[f"{name}_{graph}_b1_ms"] > 0
             assert r[f"{name}_{graph}_b64_forecasts_per_s"] > 0
