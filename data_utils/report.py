@@ -109,7 +109,7 @@ def paper_gaps(result, model="CHA"):
     difference in standard errors of the result's mean over windows (None
     without a standard error): a scale for the gap, not a test. The paper scored
     the same windows and did not publish its per-window errors, so the paired
-    comparison a test needs cannot be made; an unpaired one overstates its
+    comparison a test needs cannot be made; an unpaired one likely overstates its
     uncertainty (zero-velocity misses some of the paper's H3.6M cells by only
     about one standard error).
 
