@@ -137,10 +137,13 @@ def paper_gaps(result, model="CHA"):
     return {"model": model, "cells": cells, "met": met, "missed": missed}
 
 
-def _gap_summary(gaps):
+def _gap_summary(gaps, protocol):
     """One sentence on ``paper_gaps``: how many cells are met, how far the misses are."""
     text = (f"{gaps['met']} of {gaps['cells']} cells of the paper's {gaps['model']} rows met "
             "(error rounded to 0.01 at or below the paper's)")
+    if protocol != "srnn8":
+        text += (f" (the paper's numbers come from the 8-window protocol, this result from "
+                 f"the {protocol} one)")
     ses = [m["gap_se"] for m in gaps["missed"] if m["gap_se"] is not None]
     if ses:
         text += (f"; the {len(gaps['missed'])} misses lie {min(ses):.2f} to {max(ses):.2f} "
@@ -177,7 +180,8 @@ def render_markdown(result, baselines=None, title=None):
         lines += [""] + [f"{n}" for n in notes] + ([""] if notes else [])
     gaps = paper_gaps(result)
     if gaps["cells"]:
-        lines += [f"## against the paper's {gaps['model']} rows", "", _gap_summary(gaps) + ".", ""]
+        summary = _gap_summary(gaps, result.get("protocol"))
+        lines += [f"## against the paper's {gaps['model']} rows", "", summary + ".", ""]
         if gaps["missed"]:
             lines += ["The gap in standard errors is a scale, not a test: the paper scored the "
                       "same windows but did not publish its per-window errors.", "",
@@ -213,7 +217,7 @@ def render_terminal(result, baselines=None):
         out += [f"  {n}" for n in notes]
     gaps = paper_gaps(result)
     if gaps["cells"]:
-        out.append(f"\nagainst the paper: {_gap_summary(gaps)}")
+        out.append(f"\nagainst the paper: {_gap_summary(gaps, result.get('protocol'))}")
     if result.get("skipped"):
         out.append("\nnot scored: " + "; ".join(f"{a} ({why})" for a, why in result["skipped"].items()))
     return "\n".join(out)

@@ -175,6 +175,8 @@ def test_paper_gaps_count_the_cells_met_and_scale_the_misses():
     assert "| walking | 1000 ms | 0.950 | 0.92 | +0.030 | 0.50 |" in md
     assert "| eating | 80 ms | 0.210 | 0.20 | +0.010 | n/a |" in md
     assert "0.20 to 0.50 standard errors" in render_terminal(result)
+    assert "8-window protocol" not in md
+    assert "from the 256 one" in render_markdown(dict(result, protocol="256"))
     # No paper rows (synthetic data): no section.
     synthetic = dict(result, dataset="synthetic")
     assert paper_gaps(synthetic)["cells"] == 0
