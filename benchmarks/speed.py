@@ -31,7 +31,11 @@ sys.path.insert(0, ROOT)
 
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.")
 _TRAIN_STEPS = flags.DEFINE_integer("train_steps", 10, "Timed training steps per setting.")
-_LATENCY_RUNS = flags.DEFINE_integer("latency_runs", 30, "Timed forecasts per latency figure.")
+_LATENCY_RUNS = flags.DEFINE_integer("latency_runs", 30, "Timed batch-1 forecasts per latency "
+                                     "figure (a fifth as many Keras calls and batch-64 calls).")
+_LATENCY_ROUNDS = flags.DEFINE_integer(
+    "latency_rounds", 5, "With --only=latency: rounds of timed calls alternating between the "
+    "graphs (Keras call, tf.function, each SavedModel), --latency_runs split over them.")
 _SKIP_CEM = flags.DEFINE_bool("skip_cem", False, "Skip the (slow, 177 M-parameter) CEM model.")
 _ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, latency (includes bandwidth), "
                          "bandwidth, memory (the default: all of these), frozen (not by "
@@ -179,50 +183,100 @@ def train_throughput(encoder_type, batch, steps, precision="float32"):
     return batch * steps / (time.perf_counter() - t)
 
 
-def latency(runs, precisions, matmul_flops=None):
+def latency(runs, precisions, matmul_flops=None, rounds=5):
+    """The batch-1 forecast's floors, its pieces and the interleaved timings."""
+    out = latency_floor(matmul_flops)
+    out.update(latency_breakdown())
+    out.update(forecast_latency(runs, precisions, rounds))
+    return out
+
+
+def forecast_latency(runs, precisions, rounds=5, model_config=None):
+    """One forecast of the full horizon, in every graph a user can call, interleaved.
+
+    The Keras call and a ``tf.function`` of a float32 CHA (with and without the
+    sliding reuse), and the exported SavedModel of each precision, plain and
+    XLA-compiled (``export_model(jit_compile=...)``), all with the same weights.
+    Each SavedModel's first forecast after loading is timed on its own (graph
+    set-up, and under XLA the compilation for that batch size); then the timed
+    calls alternate between all graphs in ``rounds`` rounds, ``runs`` batch-1
+    forecasts per graph in all (a fifth as many Keras calls and batch-64
+    calls), so a shared machine's drift falls on every figure alike. Medians;
+    and each graph's largest difference from the float32 Keras forecast.
+    ``model_config``: keyword arguments of ``CHA`` (default: the paper's model).
+    """
+    import keras
     import numpy as np
     import tensorflow as tf
 
     from cha_tf.export import export_model
     from cha_tf.model import CHA
     from cha_tf.skeleton import H36M
+    if rounds < 1 or runs < 1:
+        raise ValueError(f"rounds and runs must be >= 1, got {rounds} and {runs}")
+    config = dict(model_config or {})
     stats = {"mean": [0.0] * 99, "std": [1.0] * 99, "used_dims": list(H36M.used_dims),
              "dataset": "h36m"}
     x1 = np.random.RandomState(0).normal(size=(1, 50, 54)).astype("float32")
     raw1 = np.zeros((1, 50, 99), "float32")
     raw1[..., list(H36M.used_dims)] = x1
     raw64 = np.repeat(raw1, 64, axis=0)
-    out = latency_floor(matmul_flops)
-    out.update(latency_breakdown())
-    for reuse in (False, True):
-        model = CHA(reuse_convolutions=reuse)
+
+    def new_model(**kwargs):
+        keras.utils.set_random_seed(0)  # the same weights in every graph
+        model = CHA(**config, **kwargs)
         model.build((None, 50, 54))
-        tag = "reuse" if reuse else "full"
-        if reuse:
-            out["keras_call_b1_ms"] = 1e3 * _median_time(
-                lambda: np.asarray(model(x1, training=False)), max(3, runs // 5))
-        f = tf.function(lambda x: model(x, training=False))
-        out[f"tf_function_{tag}_b1_ms"] = 1e3 * _median_time(
-            lambda: f(tf.constant(x1)).numpy(), runs)
-    for precision in precisions:
-        for jit in (False, True):
-            model = CHA(precision=precision)
-            model.build((None, 50, 54))
-            tag = f"{precision}{'_xla' if jit else ''}"
-            with tempfile.TemporaryDirectory() as d:
-                loaded = tf.saved_model.load(
-                    export_model(model, stats, "h36m", d, jit_compile=jit))
+        return model
+
+    keras_model = new_model()
+    reference = np.asarray(keras_model(x1, training=False))
+    calls = {("keras_call", 1): lambda: np.asarray(keras_model(x1, training=False))}
+    out, keep = {}, []
+    for reuse in (False, True):
+        model = new_model(reuse_convolutions=reuse)
+        f = tf.function(lambda x, m=model: m(x, training=False))
+        tag = f"tf_function_{'reuse' if reuse else 'full'}"
+        calls[tag, 1] = lambda f=f: f(tf.constant(x1)).numpy()
+        out[f"{tag}_max_abs_diff"] = float(np.abs(calls[tag, 1]() - reference).max())
+    exports = tempfile.TemporaryDirectory()
+    try:
+        for precision in precisions:
+            for jit in (False, True):
+                tag = f"saved_model_{precision}{'_xla' if jit else ''}"
+                path = export_model(new_model(precision=precision), stats, "h36m",
+                                    os.path.join(exports.name, tag), jit_compile=jit)
+                loaded = tf.saved_model.load(path)
+                keep.append(loaded)
                 serve = loaded.signatures["serving_default"]
-                # The first forecast of a freshly loaded SavedModel: graph set-up
-                # and, under XLA, the compilation for this batch size.
                 t = time.perf_counter()
-                serve(seed=tf.constant(raw1))["prediction"].numpy()
-                out[f"saved_model_{tag}_first_call_b1_s"] = time.perf_counter() - t
-                out[f"saved_model_{tag}_b1_ms"] = 1e3 * _median_time(
-                    lambda: serve(seed=tf.constant(raw1))["prediction"].numpy(), runs)
-                t = _median_time(lambda: serve(seed=tf.constant(raw64))["prediction"].numpy(),
-                                 max(3, runs // 5))
-                out[f"saved_model_{tag}_b64_forecasts_per_s"] = 64 / t
+                y = serve(seed=tf.constant(raw1))["prediction"].numpy()
+                out[f"{tag}_first_call_b1_s"] = time.perf_counter() - t
+                out[f"{tag}_max_abs_diff"] = float(
+                    np.abs(y[..., list(H36M.used_dims)] - reference).max())
+                for b, raw in ((1, raw1), (64, raw64)):
+                    calls[tag, b] = lambda s=serve, r=raw: s(seed=tf.constant(r))[
+                        "prediction"].numpy()
+                calls[tag, 64]()  # the batch-64 graph's own first call, untimed
+        per_round = {key: max(1, -(-(runs if key[1] == 1 and key[0] != "keras_call"
+                                     else max(1, runs // 5)) // rounds))
+                     for key in calls}
+        for fn in calls.values():
+            fn()  # warm up
+        times = {key: [] for key in calls}
+        for _ in range(rounds):
+            for key, fn in calls.items():
+                for _ in range(per_round[key]):
+                    t = time.perf_counter()
+                    fn()
+                    times[key].append(time.perf_counter() - t)
+    finally:
+        exports.cleanup()
+    for (tag, b), ts in times.items():
+        if b == 1:
+            out[f"{tag}_b1_ms"] = 1e3 * float(np.median(ts))
+        else:
+            out[f"{tag}_b64_forecasts_per_s"] = 64 / float(np.median(ts))
+    out["latency_rounds"] = rounds
     return out
 
 
@@ -479,6 +533,7 @@ def compare_thread_settings(settings, only):
                    f"--only={','.join(sorted(only & {'train', 'latency'}))}",
                    f"--threads={intra}", f"--inter_op_threads={inter}",
                    f"--train_steps={_TRAIN_STEPS.value}", f"--latency_runs={_LATENCY_RUNS.value}",
+                   f"--latency_rounds={_LATENCY_ROUNDS.value}",
                    f"--precisions={','.join(_PRECISIONS.value)}",
                    f"--batches={','.join(_BATCHES.value)}", f"--skip_cem={_SKIP_CEM.value}"]
             print(f"-- threads {intra}:{inter}", flush=True)
@@ -517,6 +572,9 @@ def main(argv):
         raise app.UsageError(f"--only: unknown {', '.join(unknown)}; choose from "
                              f"{', '.join(ONLY_CHOICES)}")
     inference_sets = parse_inference_sets(_INFERENCE_SETS.value)
+    for holder in (_LATENCY_RUNS, _LATENCY_ROUNDS, _INFERENCE_ROUNDS):
+        if holder.value < 1:
+            raise app.UsageError(f"--{holder.name} must be >= 1, got {holder.value}")
     settings = parse_thread_settings(_THREAD_SETTINGS.value)
     if settings:
         return main_thread_settings(settings)
@@ -586,9 +644,9 @@ def main(argv):
             print(f"{k}: {v:.1f}", flush=True)
     if "latency" in only:
         result["latency"] = latency(_LATENCY_RUNS.value, _PRECISIONS.value,
-                                    result.get("matmul_flops"))
+                                    result.get("matmul_flops"), _LATENCY_ROUNDS.value)
         for k, v in result["latency"].items():
-            print(f"{k}: {v:.1f}", flush=True)
+            print(f"{k}: {v:.4g}", flush=True)
     if "frozen" in only:
         result["frozen"] = frozen_latency(_LATENCY_RUNS.value, _PRECISIONS.value)
         for k, v in result["frozen"].items():

@@ -16,6 +16,8 @@ from conftest import run_script
     (["--only=inference", "--inference_sets=fused/im2col/im2col:fast"], "only 'full'"),
     (["--only=inference", "--inference_sets=fused/im2col/im2col,fused/im2col/im2col"],
      "'fused/im2col/im2col' is given twice"),
+    (["--only=latency", "--latency_rounds=0"], "--latency_rounds must be >= 1, got 0"),
+    (["--only=latency", "--latency_runs=-3"], "--latency_runs must be >= 1, got -3"),
 ])
 def test_bad_thread_settings_are_usage_errors(flags, message):
     proc = run_script(["benchmarks/speed.py"] + flags, check=False, timeout=120)
@@ -23,7 +25,7 @@ def test_bad_thread_settings_are_usage_errors(flags, message):
     assert message in proc.stdout + proc.stderr
 
 
-def test_parse_thread_settings():
+def _speed_module():
     import importlib.util
     import os
 
@@ -32,6 +34,11 @@ def test_parse_thread_settings():
         "speed", os.path.join(ROOT, "benchmarks", "speed.py"))
     speed = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(speed)
+    return speed
+
+
+def test_parse_thread_settings():
+    speed = _speed_module()
     assert speed.parse_thread_settings(["0:1", "1:2", "2:-1"]) == [(0, 1), (1, 2), (2, -1)]
 
 
@@ -104,3 +111,24 @@ def test_inference_sets_compute_the_same_function(tmp_path):
         for graph in ("tf_function", "xla"):
             assert r[f"{name}_{graph}_b1_ms"] > 0
             assert r[f"{name}_{graph}_b64_forecasts_per_s"] > 0
+
+
+def test_forecast_latency_times_every_graph_of_one_function():
+    """The latency figures (interleaved over rounds) come from graphs that forecast what
+    the Keras call does, and each SavedModel's first call after loading is timed apart
+    from the warm calls (XLA compiles there)."""
+    speed = _speed_module()
+    # A short horizon: exporting and loading the unrolled rollout dominate the time.
+    small = {"filters": (4, 8, 8), "feature_units": 8, "decoder_units": 8, "horizon": 3}
+    r = speed.forecast_latency(runs=2, precisions=["float32"], rounds=2, model_config=small)
+    assert r["latency_rounds"] == 2
+    for tag in ("tf_function_full", "tf_function_reuse", "saved_model_float32",
+                "saved_model_float32_xla"):
+        assert r[f"{tag}_max_abs_diff"] < 1e-5, tag
+        assert r[f"{tag}_b1_ms"] > 0
+    assert r["keras_call_b1_ms"] > 0
+    for tag in ("saved_model_float32", "saved_model_float32_xla"):
+        assert r[f"{tag}_b64_forecasts_per_s"] > 0
+        assert r[f"{tag}_first_call_b1_s"] * 1e3 > r[f"{tag}_b1_ms"], tag
+    with pytest.raises(ValueError, match="rounds and runs must be >= 1"):
+        speed.forecast_latency(runs=1, precisions=["float32"], rounds=0, model_config=small)
