@@ -1,5 +1,7 @@
 """benchmarks/speed.py: its flags fail clearly before any measurement."""
 
+import functools
+
 import pytest
 
 from conftest import run_script
@@ -25,7 +27,10 @@ def test_bad_thread_settings_are_usage_errors(flags, message):
     assert message in proc.stdout + proc.stderr
 
 
+@functools.cache
 def _speed_module():
+    """benchmarks/speed.py as a module, loaded once: it defines absl flags, which a
+    second load in the same process would define again (DuplicateFlagError)."""
     import importlib.util
     import os
 
