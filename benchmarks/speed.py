@@ -79,6 +79,32 @@ def _median_time(fn, runs, warmup=2):
     return times[len(times) // 2]
 
 
+def _interleaved_medians(calls, runs_per_round, rounds):
+    """Time ``calls`` (``{(name, batch): fn}``), alternating between them.
+
+    Each of ``rounds`` rounds makes ``runs_per_round[key]`` timed calls of every
+    function in turn, so a shared machine's drift falls on all of them alike.
+    Returns ``{"{name}_b1_ms": ...}`` for batch 1 and
+    ``{"{name}_b{batch}_forecasts_per_s": ...}`` otherwise, from the medians.
+    """
+    import numpy as np
+    times = {key: [] for key in calls}
+    for _ in range(rounds):
+        for key, fn in calls.items():
+            for _ in range(runs_per_round[key]):
+                t = time.perf_counter()
+                fn()
+                times[key].append(time.perf_counter() - t)
+    out = {}
+    for (name, batch), ts in times.items():
+        median = float(np.median(ts))
+        if batch == 1:
+            out[f"{name}_b1_ms"] = 1e3 * median
+        else:
+            out[f"{name}_b{batch}_forecasts_per_s"] = batch / median
+    return out
+
+
 def matmul_rates(n=2048, runs=10):
     import tensorflow as tf
     out = {}
@@ -256,26 +282,14 @@ def forecast_latency(runs, precisions, rounds=5, model_config=None):
                 for b, raw in ((1, raw1), (64, raw64)):
                     calls[tag, b] = lambda s=serve, r=raw: s(seed=tf.constant(r))[
                         "prediction"].numpy()
-                calls[tag, 64]()  # the batch-64 graph's own first call, untimed
-        per_round = {key: max(1, -(-(runs if key[1] == 1 and key[0] != "keras_call"
-                                     else max(1, runs // 5)) // rounds))
-                     for key in calls}
         for fn in calls.values():
-            fn()  # warm up
-        times = {key: [] for key in calls}
-        for _ in range(rounds):
-            for key, fn in calls.items():
-                for _ in range(per_round[key]):
-                    t = time.perf_counter()
-                    fn()
-                    times[key].append(time.perf_counter() - t)
+            fn()  # warm up (the batch-64 signatures' first call)
+        # Per round: the ceiling of each figure's total calls over the rounds.
+        per_round = {key: -(-(runs if key[1] == 1 and key[0] != "keras_call"
+                              else max(1, runs // 5)) // rounds) for key in calls}
+        out.update(_interleaved_medians(calls, per_round, rounds))
     finally:
         exports.cleanup()
-    for (tag, b), ts in times.items():
-        if b == 1:
-            out[f"{tag}_b1_ms"] = 1e3 * float(np.median(ts))
-        else:
-            out[f"{tag}_b64_forecasts_per_s"] = 64 / float(np.median(ts))
     out["latency_rounds"] = rounds
     return out
 
@@ -416,21 +430,11 @@ def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2):
         out[f"{_set_name(*spec)}_max_abs_diff"] = float(np.abs(y - reference).max())
         for mode, b in cases:
             fns[spec, mode](inputs[b]).numpy()  # compile, warm up
-    times = {(spec, mode, b): [] for spec in sets for mode, b in cases}
-    for _ in range(rounds):
-        for spec in sets:
-            for mode, b in cases:
-                fn, x = fns[spec, mode], inputs[b]
-                for _ in range(runs_b1 if b == 1 else runs_b64):
-                    t = time.perf_counter()
-                    fn(x).numpy()
-                    times[spec, mode, b].append(time.perf_counter() - t)
-    for (spec, mode, b), ts in times.items():
-        name = _set_name(*spec)
-        if b == 1:
-            out[f"{name}_{mode}_b1_ms"] = 1e3 * float(np.median(ts))
-        else:
-            out[f"{name}_{mode}_b64_forecasts_per_s"] = 64 / float(np.median(ts))
+    calls = {(f"{_set_name(*spec)}_{mode}", b):
+             (lambda fn=fns[spec, mode], x=inputs[b]: fn(x).numpy())
+             for spec in sets for mode, b in cases}
+    per_round = {key: runs_b1 if key[1] == 1 else runs_b64 for key in calls}
+    out.update(_interleaved_medians(calls, per_round, rounds))
     return out
 
 
