@@ -24,7 +24,9 @@ _PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"],
 _BASELINE = flags.DEFINE_enum("baseline", None, ["zero_velocity"],
                               "Score a baseline instead of a model.")
 _MODEL_DIR = flags.DEFINE_string("model_dir", None, "A train.py run directory.")
-_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Step N of the run (default latest).")
+_CHECKPOINT = flags.DEFINE_string(
+    "checkpoint", None, "Step N of the run (default latest), or best_validation (the evaluated "
+    "step of lowest validation error of a run trained with --validation).")
 _PRECISION = flags.DEFINE_enum(
     "precision", None, ["float32", "mixed_bfloat16"],
     "Compute precision of --model_dir's model (default: the one it was trained or published "

@@ -47,10 +47,18 @@ _ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actio
 _SEED = flags.DEFINE_integer("seed", 0, "Seed of initialisation, dropout and the window sampler.")
 _CHECKPOINT_EVERY = flags.DEFINE_integer("checkpoint_every", 100, "Steps between checkpoints.")
 _EVAL_EVERY = flags.DEFINE_integer(
-    "eval_every", 500, "Steps between test-protocol evaluations (0: only at the end).")
+    "eval_every", 500, "Steps between test-protocol evaluations, also run at the last step "
+    "(0: none).")
 _LOG_EVERY = flags.DEFINE_integer("log_every", 10, "Steps between progress lines.")
 _PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"],
                               "Test protocol of the periodic evaluation.")
+_VALIDATION = flags.DEFINE_string(
+    "validation", None, "Hold part of the training data out for model selection: a training "
+    "subject for h36m and synthetic (e.g. S11), a training trial for cmu (e.g. 5). Its files "
+    "neither train nor enter the normalisation statistics; every periodic evaluation also "
+    "scores its windows (drawn with --protocol) into eval_history.jsonl, and the run ends "
+    "naming the step of lowest validation error (--checkpoint=best_validation in eval.py, "
+    "publish_run and cha_tf.pretrained). Default: none (the paper's training set).")
 _STRATEGY = flags.DEFINE_enum("strategy", "default", ["default", "mirrored", "multi_worker"],
                               "tf.distribute strategy; multi_worker reads TF_CONFIG.")
 _NUM_CPU_DEVICES = flags.DEFINE_integer(
@@ -133,6 +141,15 @@ def _validate():
     if _INTER_OP_THREADS.value < -1:
         errors.append(f"--inter_op_threads={_INTER_OP_THREADS.value} must be >= -1 "
                       "(-1: automatic, 0: TensorFlow's default)")
+    if _VALIDATION.value:
+        import data_utils
+        try:
+            data_utils.parse_validation(_VALIDATION.value, _DATASET.value)
+        except ValueError as e:
+            errors.append(str(e))
+        if not _EVAL_EVERY.value:
+            errors.append(f"--validation={_VALIDATION.value} needs periodic evaluations "
+                          "(--eval_every > 0) to select a step")
     if _INIT_CHECKPOINT.value and not _INIT_FROM.value:
         errors.append("--init_checkpoint needs --init_from")
     if _INIT_FROM.value and not os.path.isfile(os.path.join(_INIT_FROM.value, "config.json")):
@@ -242,10 +259,18 @@ def main(argv):
     t = time.time()
     dataset = data_utils.load_dataset(
         _DATASET.value, _DATA_DIR.value, actions=_ACTIONS.value, protocol=_PROTOCOL.value,
-        stats=stats, cache_dir=_CACHE_DIR.value, synthetic_seed=_SYNTHETIC_SEED.value)
+        stats=stats, cache_dir=_CACHE_DIR.value, synthetic_seed=_SYNTHETIC_SEED.value,
+        validation=_VALIDATION.value)
     print(f"loaded {len(dataset.train_sequences)} training sequences, "
           f"{dataset.stats.num_used_dims} used dims, test actions: {', '.join(dataset.test)} "
           f"({time.time() - t:.1f}s); skipped: {dataset.skipped or 'none'}", flush=True)
+    if dataset.validation_holdout:
+        print(f"validation: {dataset.validation_holdout} held out of training; actions "
+              f"{', '.join(dataset.validation) or 'none'}; skipped: "
+              f"{dataset.validation_skipped or 'none'}", flush=True)
+        if not dataset.validation:
+            raise app.UsageError(f"--validation={_VALIDATION.value}: no action has validation "
+                                 f"windows ({dataset.validation_skipped})")
 
     sampler = TrainWindowSampler(dataset.train_sequences, seed=_SEED.value, window=75)
     model_kwargs = dict(skeleton=_DATASET.value, used_dims=dataset.stats.used_dims.tolist(),
@@ -257,8 +282,14 @@ def main(argv):
                         l2=_L2.value, distance=_DISTANCE.value)
 
     def evaluate_fn(predictor):
-        return data_utils.evaluate(predictor, dataset, model_name="CHA (this run)",
-                                   with_mpjpe=False)
+        result = data_utils.evaluate(predictor, dataset, model_name="CHA (this run)",
+                                     with_mpjpe=False)
+        if dataset.validation_holdout:
+            result["validation"] = dict(
+                data_utils.evaluate(predictor, dataset.validation_split(),
+                                    model_name="CHA (this run)", with_mpjpe=False),
+                holdout=dataset.validation_holdout)
+        return result
 
     init_weights, init_record = _initial_weights(model_kwargs, model_dir)
     if init_record is None and os.path.isfile(config_path):
@@ -305,6 +336,15 @@ def main(argv):
     print(f"finished: {summary['status']} at step {summary['step']}"
           + (f", {summary['samples_per_second']:.1f} samples/s" if summary.get(
               "samples_per_second") else ""), flush=True)
+    if dataset.validation_holdout and trainer.is_chief:
+        try:
+            step, holdout, score = run_config.best_validation_step(model_dir)
+        except ValueError:
+            print("no step has been evaluated on the validation split yet", flush=True)
+        else:
+            print(f"best validation step so far: {step} (mean error {score:.4f} over the "
+                  f"horizons, {holdout} held out); --checkpoint={run_config.BEST_VALIDATION} "
+                  "selects it", flush=True)
     return 0
 
 

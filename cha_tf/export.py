@@ -194,7 +194,8 @@ if __name__ == "__main__":
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
     flags.DEFINE_string("export_dir", None, "Export base folder (TF Serving's model base path).")
     flags.DEFINE_integer("version", None, "Version number (default: next free integer).")
-    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest).")
+    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest), or "
+                        "best_validation (a run trained with --validation).")
     from cha_tf.model import PRECISIONS
     flags.DEFINE_enum("precision", None, list(PRECISIONS),
                       "Compute precision of the served graph (default: the run's).")

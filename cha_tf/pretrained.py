@@ -172,8 +172,11 @@ def main(argv):
                   "git_commit": config.get("git_commit")}
         origin = f"the mean of {len(paths)} checkpoints (steps {FLAGS.checkpoint})"
     else:
-        model, stats, config, path = run_config.load_run(
-            FLAGS.model_dir, steps[0] if steps else FLAGS.checkpoint)
+        try:
+            model, stats, config, path = run_config.load_run(
+                FLAGS.model_dir, steps[0] if steps else FLAGS.checkpoint)
+        except (FileNotFoundError, ValueError) as e:
+            raise app.UsageError(f"--model_dir={FLAGS.model_dir}: {e}") from None
         source = {"checkpoint": os.path.relpath(path), "git_commit": config.get("git_commit")}
         origin = path
     out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype, source=source,
@@ -186,8 +189,9 @@ def main(argv):
 if __name__ == "__main__":
     from absl import app, flags
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
-    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest), or a comma list "
-                        "of steps whose weights are averaged (stochastic weight averaging).")
+    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest), best_validation "
+                        "(a run trained with --validation), or a comma list of steps whose "
+                        "weights are averaged (stochastic weight averaging).")
     flags.DEFINE_string("output_dir", None, "The pretrained folder to create.")
     flags.DEFINE_enum("dtype", "float16", ["float16", "float32"], "Stored weight precision.")
     from cha_tf.model import PRECISIONS

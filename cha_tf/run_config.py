@@ -13,14 +13,15 @@ import subprocess
 import tempfile
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
-           "RESUME_KEYS", "load_run", "lr_schedule_record"]
+           "RESUME_KEYS", "load_run", "lr_schedule_record", "BEST_VALIDATION",
+           "validation_history", "best_validation_step", "resolve_checkpoint_spec"]
 
 CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
 # Flags that must match when resuming into an existing model_dir.
 RESUME_KEYS = ("dataset", "actions", "batch", "lr", "eta", "l2", "dropout", "seed",
                "distance", "short_window", "synthetic_seed", "filters", "feature_units",
-               "decoder_units")
+               "decoder_units", "validation")
 # The learning-rate schedule must match too, compared as lr_schedule_record()
 # (so that --lr_decay_steps=0 means the same --iterations).
 # Flags that may change on resume (how, not what, is trained) are recorded in
@@ -152,6 +153,52 @@ def available_steps(model_dir):
     return sorted(steps - {None})
 
 
+BEST_VALIDATION = "best_validation"
+HISTORY_FILE = "eval_history.jsonl"
+
+
+def validation_history(model_dir):
+    """``[(step, holdout, mean error over the horizons of the validation
+    average)]`` from a run's ``eval_history.jsonl``, one entry per evaluated step
+    (the last if a step was evaluated twice), in step order. Steps evaluated
+    without a validation split are left out."""
+    path = os.path.join(model_dir, HISTORY_FILE)
+    by_step = {}
+    if os.path.isfile(path):
+        with open(path) as f:
+            for number, line in enumerate(f, 1):
+                if not line.strip():
+                    continue
+                try:
+                    entry = json.loads(line)
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{path}, line {number}: not JSON ({e})") from None
+                mean = ((entry.get("validation") or {}).get("average") or {}).get("mean")
+                if mean and "step" in entry:
+                    by_step[int(entry["step"])] = (entry["validation"].get("holdout"),
+                                                   sum(mean) / len(mean))
+    return [(step, holdout, score) for step, (holdout, score) in sorted(by_step.items())]
+
+
+def best_validation_step(model_dir):
+    """``(step, holdout, score)`` of the evaluated step with the lowest mean
+    validation error (the earliest of equal ones); ValueError if the run has
+    none (trained without ``--validation``)."""
+    history = validation_history(model_dir)
+    if not history:
+        raise ValueError(f"--checkpoint={BEST_VALIDATION}: {os.path.join(model_dir, HISTORY_FILE)} "
+                         "has no validation errors (train with --validation=... to have them)")
+    return min(history, key=lambda h: (h[2], h[0]))
+
+
+def resolve_checkpoint_spec(model_dir, spec):
+    """``--checkpoint``'s value with ``best_validation`` replaced by that step's
+    number; any other value unchanged."""
+    if spec is not None and str(spec).strip() == BEST_VALIDATION:
+        return str(best_validation_step(model_dir)[0])
+    return spec
+
+
 def checkpoint_path(model_dir, step):
     """The checkpoint prefix of step ``step``: a recent checkpoint (weights and
     optimizer) if kept, else the evaluated weights; FileNotFoundError naming the
@@ -173,8 +220,9 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
     Args:
       model_dir: the ``--model_dir`` of ``train.py``, or a pretrained folder
         (``cha_tf.pretrained``).
-      checkpoint: a step number (``ckpt-N``), a checkpoint path, or None for
-        the latest.
+      checkpoint: a step number (``ckpt-N``), ``"best_validation"`` (the
+        evaluated step of lowest validation error), a checkpoint path, or None
+        for the latest.
       model_overrides: CHA arguments that change how, not what, it computes
         (``precision``, ``reuse_convolutions``, ``rollout``, ``implementations``,
         ``inference_implementations``).
@@ -205,6 +253,7 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         _check_stats(model_dir, stats, model)
         return model, stats, config, path
     ckpt_dir = os.path.join(model_dir, "checkpoints")
+    checkpoint = resolve_checkpoint_spec(model_dir, checkpoint)
     if checkpoint is None:
         path = tf.train.latest_checkpoint(ckpt_dir)
         if path is None:

@@ -200,7 +200,10 @@ class Trainer:
       batch_size, iterations: global batch, total steps.
       checkpoint_every, eval_every, log_every: intervals in steps (0 = never).
       evaluate_fn: ``predictor -> result dict`` (``data_utils.evaluate``), run
-        every ``eval_every`` steps and at the end.
+        every ``eval_every`` steps and at the end; appended to
+        ``eval_history.jsonl``. A ``"validation"`` entry (the same format, for a
+        held-out split) is logged too and is what
+        ``run_config.best_validation_step`` selects on.
       strategy: a ``tf.distribute.Strategy``.
       max_to_keep: checkpoints kept.
       keep_evaluated: also keep the model weights of every evaluated step in
@@ -378,12 +381,21 @@ class Trainer:
                             ("average", result["average"])]:
                         for ms, v in zip(result["horizons_ms"], entry.get("mean", [])):
                             tf.summary.scalar(f"eval_{result['protocol']}/{name}/{ms}ms", v)
+                    validation = result.get("validation") or {}
+                    for ms, v in zip(result["horizons_ms"],
+                                     (validation.get("average") or {}).get("mean", [])):
+                        tf.summary.scalar(f"validation_{result['protocol']}/average/{ms}ms", v)
                 writer.flush()
         if self.is_chief and self.keep_evaluated:
             self._keep_weights(step)
         avg = result["average"].get("mean")
         if avg:
             self.log(f"eval step {step}: average Euler error "
+                     + " ".join(f"{ms}ms={v:.3f}" for ms, v in zip(result["horizons_ms"], avg)))
+        validation = result.get("validation") or {}
+        avg = (validation.get("average") or {}).get("mean")
+        if avg:
+            self.log(f"eval step {step}: validation ({validation.get('holdout')}) average "
                      + " ".join(f"{ms}ms={v:.3f}" for ms, v in zip(result["horizons_ms"], avg)))
         return result
 

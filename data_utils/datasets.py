@@ -13,7 +13,7 @@ from data_utils.normalization import NormStats, compute_stats
 from data_utils.windows import cmu_test_starts, h36m_test_starts, num_windows
 
 __all__ = ["DATASETS", "MotionDataset", "TestWindows", "load_dataset", "parse_actions",
-           "dataset_family"]
+           "parse_validation", "dataset_family"]
 
 DATASETS = ("h36m", "cmu", "synthetic")
 OBSERVED = 50
@@ -57,6 +57,11 @@ class MotionDataset:
       test: action -> ``TestWindows`` for every scorable action.
       skipped: action -> reason it cannot be scored.
       missing_files: every expected file that is absent.
+      validation_holdout: what was held out of training for validation
+        (``"S11"``, ``"trial 5"``), or None.
+      validation: action -> ``TestWindows`` drawn from the held-out files with
+        the test protocol (empty without a holdout).
+      validation_skipped: action -> reason it has no validation windows.
     """
     name: str
     protocol: str
@@ -68,10 +73,21 @@ class MotionDataset:
     test: dict
     skipped: dict
     missing_files: list
+    validation_holdout: str = None
+    validation: dict = dataclasses.field(default_factory=dict)
+    validation_skipped: dict = dataclasses.field(default_factory=dict)
 
     @property
     def num_raw_dims(self):
         return self.stats.num_raw_dims
+
+    def validation_split(self):
+        """The held-out windows in the place of the test windows, so that
+        ``data_utils.evaluate`` scores them (model selection without the test set)."""
+        if self.validation_holdout is None:
+            raise ValueError("this dataset has no validation split; load it with "
+                             "load_dataset(..., validation=...)")
+        return dataclasses.replace(self, test=self.validation, skipped=self.validation_skipped)
 
 
 def parse_actions(spec, dataset):
@@ -85,6 +101,32 @@ def parse_actions(spec, dataset):
         raise ValueError(
             f"--actions: unknown action(s) {bad or spec!r} for {dataset}; known: {', '.join(known)}")
     return names
+
+
+def parse_validation(spec, dataset):
+    """``--validation`` -> the part of the training files it holds out, or None.
+
+    H3.6M (and synthetic): a training subject, ``S11`` or ``11`` (S5 is the test
+    subject). CMU: a training trial number, ``5`` (every action's
+    ``train/{action}/{action}_5.txt``). Returns the subject or trial as an int.
+    """
+    if spec in (None, "", "none"):
+        return None
+    text = str(spec).strip()
+    if dataset == "cmu":
+        if not text.isdigit() or int(text) < 1:
+            raise ValueError(f"--validation={spec!r}: for cmu, a training trial number "
+                             f"(1-{cmu.TRAIN_TRIALS[-1]}, e.g. 5)")
+        return int(text)
+    if dataset not in ("h36m", "synthetic"):
+        raise ValueError(f"unknown dataset {dataset!r}; expected one of {', '.join(DATASETS)}")
+    digits = text[1:] if text[:1] in ("S", "s") else text
+    subjects = ", ".join(f"S{s}" for s in h36m.TRAIN_SUBJECTS)
+    if not digits.isdigit() or int(digits) not in h36m.TRAIN_SUBJECTS:
+        why = " (S5 is the test subject)" if digits == str(h36m.TEST_SUBJECT) else ""
+        raise ValueError(f"--validation={spec!r}: for {dataset}, one of the training subjects "
+                         f"{subjects}{why}")
+    return int(digits)
 
 
 def _actions_of(dataset):
@@ -116,8 +158,47 @@ def _read_all(source, relpaths, ncols, cache_dir, missing):
     return out
 
 
+def _cmu_windows(seq, where, protocol, stats, label):
+    """``(TestWindows, None)`` from one 50 Hz CMU sequence, or ``(None, reason)``."""
+    if seq is None:
+        return None, f"{label} file {where} missing"
+    seq = seq[::2]
+    if len(seq) < OBSERVED + HORIZON + 1:
+        return None, f"{label} file {where} has only {len(seq)} frames at 25 Hz"
+    starts = cmu_test_starts(len(seq), protocol, OBSERVED + HORIZON)
+    windows = np.stack([seq[s:s + OBSERVED + HORIZON] for s in starts])
+    return _test_windows(windows, stats, starts, [1] * len(starts), mask_from_window=True), None
+
+
+def _h36m_windows(seqs, wheres, protocol, stats, label):
+    """``(TestWindows, None)`` from the two 50 Hz sub-actions of one subject's
+    action (the test protocol's draw), or ``(None, reason)``."""
+    absent = [w for s, w in zip(seqs, wheres) if s is None]
+    if absent:
+        return None, f"{label} file(s) missing: " + ", ".join(absent)
+    seqs = [s[::2] for s in seqs]
+    if min(len(s) for s in seqs) < 150 + 17:
+        return None, f"{label} sequence too short for the protocol ({', '.join(wheres)})"
+    draws = h36m_test_starts(len(seqs[0]), len(seqs[1]), protocol)
+    windows = np.stack([seqs[sa - 1][s:s + OBSERVED + HORIZON] for sa, s in draws])
+    return _test_windows(windows, stats, [s for _, s in draws], [sa for sa, _ in draws],
+                         mask_from_window=False), None
+
+
+def _test_windows(windows, stats, starts, subs, mask_from_window):
+    norm = stats.normalize(windows)
+    # Round trip through the statistics, as the reference evaluation does.
+    round_trip = stats.unnormalize(norm)
+    return TestWindows(
+        observed=norm[:, :OBSERVED],
+        future_raw=round_trip[:, OBSERVED:],
+        mask_raw=round_trip if mask_from_window else round_trip[:, OBSERVED:],
+        observed_raw=round_trip[:, :OBSERVED],
+        starts=starts, subactions=subs)
+
+
 def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=None,
-                 cache_dir=None, load_train=True, synthetic_seed=0):
+                 cache_dir=None, load_train=True, synthetic_seed=0, validation=None):
     """Load a dataset: training sequences, statistics and test windows.
 
     Args:
@@ -132,6 +213,11 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
       load_train: read the training files (not needed when ``stats`` is given
         and only evaluating).
       synthetic_seed: seed of the generated dataset.
+      validation: hold part of the training files out for model selection
+        (``parse_validation``: a subject such as ``"S11"`` for H3.6M, a trial
+        such as ``5`` for CMU). Those files are not training sequences and do
+        not enter computed statistics; their windows, drawn with ``protocol``,
+        are ``.validation`` (score them with ``.validation_split()``).
 
     Raises:
       DataError: no expected file at the path, or a malformed file.
@@ -142,6 +228,7 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
         raise ValueError(f"unknown dataset {name!r}; expected one of {', '.join(DATASETS)}")
     num_windows(protocol)  # validate early
     actions = parse_actions(actions, name) if isinstance(actions, (str, type(None))) else tuple(actions)
+    holdout = parse_validation(validation, name)
     if name == "synthetic":
         from data_utils.synthetic import synthetic_root, write_synthetic
         if data_dir:
@@ -167,12 +254,17 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                 train_paths.append(((a, t), cmu.train_relpath(a, t)))
                 t += 1
         test_paths = [((a, 1), cmu.test_relpath(a)) for a in actions]
+        validation_paths = ([((a, holdout), cmu.train_relpath(a, holdout)) for a in actions]
+                            if holdout is not None else [])
+        train_paths = [p for p in train_paths if p[0][1] != holdout]
     else:
         subjects = h36m.TRAIN_SUBJECTS
         train_paths = [((s, a, sa), h36m.relpath(s, a, sa))
                        for s in subjects for a in actions for sa in h36m.SUBACTIONS]
         test_paths = [((h36m.TEST_SUBJECT, a, sa), h36m.relpath(h36m.TEST_SUBJECT, a, sa))
                       for a in actions for sa in h36m.SUBACTIONS]
+        validation_paths = [p for p in train_paths if p[0][0] == holdout]
+        train_paths = [p for p in train_paths if p[0][0] != holdout]
 
     if not any(source.locate(rel) for _, rel in train_paths + test_paths):
         raise DataError(
@@ -185,6 +277,10 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
         if not train_raw and stats is None:
             raise DataError(f"{source.path}: no training file of {name} found")
     test_raw = _read_all(source, test_paths, ncols, cache_dir, missing)
+    validation_raw = _read_all(source, validation_paths, ncols, cache_dir, missing)
+    if holdout is not None and not validation_raw:
+        raise DataError(f"{source.path}: --validation={validation}: none of the held-out files "
+                        f"found (looked for e.g. {top}/{validation_paths[0][1]})")
 
     if stats is None:
         stats = compute_stats(list(train_raw.values()), name)
@@ -202,50 +298,38 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                        if key in train_raw]
 
     test, skipped = {}, {}
+    validation_windows, validation_skipped = {}, {}
     for a in actions:
         if name == "cmu":
-            seq = test_raw.get((a, 1))
-            if seq is None:
-                skipped[a] = f"test file {top}/{cmu.test_relpath(a)} missing"
-                continue
-            seq = seq[::2]
-            if len(seq) < OBSERVED + HORIZON + 1:
-                skipped[a] = f"test file has only {len(seq)} frames at 25 Hz"
-                continue
-            starts = cmu_test_starts(len(seq), protocol, OBSERVED + HORIZON)
-            windows = np.stack([seq[s:s + OBSERVED + HORIZON] for s in starts])
-            subs = [1] * len(starts)
-            mask_from_window = True
-        else:
-            seqs = [test_raw.get((h36m.TEST_SUBJECT, a, sa)) for sa in h36m.SUBACTIONS]
-            absent = [h36m.relpath(h36m.TEST_SUBJECT, a, sa)
-                      for sa, s in zip(h36m.SUBACTIONS, seqs) if s is None]
-            if absent:
-                skipped[a] = "test file(s) missing: " + ", ".join(f"{top}/{p}" for p in absent)
-                continue
-            seqs = [s[::2] for s in seqs]
-            if min(len(s) for s in seqs) < 150 + 17:
-                skipped[a] = "S5 sequence too short for the protocol"
-                continue
-            draws = h36m_test_starts(len(seqs[0]), len(seqs[1]), protocol)
-            windows = np.stack([seqs[sa - 1][s:s + OBSERVED + HORIZON] for sa, s in draws])
-            starts = [s for _, s in draws]
-            subs = [sa for sa, _ in draws]
-            mask_from_window = False
-        norm = stats.normalize(windows)
-        # Round trip through the statistics, as the reference evaluation does.
-        round_trip = stats.unnormalize(norm)
-        test[a] = TestWindows(
-            observed=norm[:, :OBSERVED],
-            future_raw=round_trip[:, OBSERVED:],
-            mask_raw=round_trip if mask_from_window else round_trip[:, OBSERVED:],
-            observed_raw=round_trip[:, :OBSERVED],
-            starts=starts, subactions=subs)
+            where = f"{top}/{cmu.test_relpath(a)}"
+            test[a], skipped[a] = _cmu_windows(test_raw.get((a, 1)), where, protocol, stats,
+                                               "test")
+            if holdout is not None:
+                where = f"{top}/{cmu.train_relpath(a, holdout)}"
+                validation_windows[a], validation_skipped[a] = _cmu_windows(
+                    validation_raw.get((a, holdout)), where, protocol, stats, "validation")
+            continue
+        for subject, raw, out, out_skipped, label in (
+                [(h36m.TEST_SUBJECT, test_raw, test, skipped, "test")]
+                + ([(holdout, validation_raw, validation_windows, validation_skipped,
+                     "validation")] if holdout is not None else [])):
+            out[a], out_skipped[a] = _h36m_windows(
+                [raw.get((subject, a, sa)) for sa in h36m.SUBACTIONS],
+                [f"{top}/{h36m.relpath(subject, a, sa)}" for sa in h36m.SUBACTIONS],
+                protocol, stats, label)
+    test = {a: w for a, w in test.items() if w is not None}
+    skipped = {a: r for a, r in skipped.items() if r is not None}
+    validation_windows = {a: w for a, w in validation_windows.items() if w is not None}
+    validation_skipped = {a: r for a, r in validation_skipped.items() if r is not None}
+    holdout_name = None
+    if holdout is not None:
+        holdout_name = f"trial {holdout}" if name == "cmu" else f"S{holdout}"
 
     return MotionDataset(name=name, protocol=protocol, skeleton=skeleton, stats=stats,
                          actions=tuple(actions), train_sequences=train_sequences,
                          train_names=train_names, test=test, skipped=skipped,
-                         missing_files=missing)
+                         missing_files=missing, validation_holdout=holdout_name,
+                         validation=validation_windows, validation_skipped=validation_skipped)
 
 
 def dataset_family(name):

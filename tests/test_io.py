@@ -116,3 +116,100 @@ def test_real_cmu_has_70_dims(cmu_zip):
     assert ds.stats.num_used_dims == 70
     assert sorted(ds.skipped) == ["basketball_signal", "directing_traffic"]
     assert "washwindow" in ds.test
+
+
+@pytest.mark.realdata
+def test_real_validation_splits(h36m_zip, cmu_zip):
+    h36m = data_utils.load_dataset("h36m", h36m_zip, validation="S11")
+    assert sorted(h36m.validation_skipped) == ["sittingdown"]
+    assert "S11/sittingdown_1.txt" in h36m.validation_skipped["sittingdown"]
+    assert len(h36m.validation) == 14 and len(h36m.test) == 11
+    assert not [n for n in h36m.train_names if "/S11/" in n]
+    cmu = data_utils.load_dataset("cmu", cmu_zip, validation="5")
+    # Trial 5 is absent for these two in this partial copy (washwindow has no training file).
+    assert sorted(cmu.validation_skipped) == ["directing_traffic", "washwindow"]
+    assert not [n for n in cmu.train_names if n.endswith("_5.txt")]
+
+
+def _tiny_cmu(root, actions=("jumping", "running"), trials=(1, 2, 3, 4, 5), frames=300, seed=0):
+    """A CMU-layout tree (117 columns) of smooth random motion."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames)[:, None] / 50.0
+    for action in actions:
+        for where in [f"train/{action}/{action}_{i}.txt" for i in trials] + [
+                f"test/{action}/{action}_1.txt"]:
+            phase, speed = rng.uniform(0, 6, 117), rng.uniform(0.5, 2, 117)
+            _write(os.path.join(root, "cmu_mocap", where), 0.3 * np.sin(speed * t + phase))
+    return os.path.join(root, "cmu_mocap")
+
+
+def test_validation_subject_is_held_out_of_training_and_statistics(tmp_path):
+    top = _tiny_h36m(tmp_path / "d")
+    ds = data_utils.load_dataset("h36m", top, actions="walking,eating", cache_dir="",
+                                 validation="S11")
+    assert ds.validation_holdout == "S11" and set(ds.validation) == {"walking", "eating"}
+    assert ds.train_names and not [n for n in ds.train_names if "/S11/" in n]
+    assert len(ds.train_sequences) == 5 * 2 * 2
+    # The same as a download without S11 at all: statistics and test windows.
+    import shutil
+    shutil.rmtree(os.path.join(top, "dataset", "S11"))
+    without = data_utils.load_dataset("h36m", top, actions="walking,eating", cache_dir="")
+    np.testing.assert_array_equal(ds.stats.used_dims, without.stats.used_dims)
+    np.testing.assert_allclose(ds.stats.unnormalize(ds.test["walking"].observed),
+                               without.stats.unnormalize(without.test["walking"].observed))
+    np.testing.assert_array_equal(ds.test["walking"].observed, without.test["walking"].observed)
+    # Validation windows come from S11 with the test protocol's draw, not from S5.
+    v = ds.validation["walking"]
+    assert v.observed.shape == ds.test["walking"].observed.shape == (8, 50, ds.stats.num_used_dims)
+    assert not np.allclose(v.observed, ds.test["walking"].observed)
+    split = ds.validation_split()
+    assert split.test is ds.validation and split.stats is ds.stats
+    result = data_utils.evaluate(data_utils.zero_velocity_predictor, split, with_mpjpe=False)
+    assert set(result["actions"]) == {"walking", "eating"}
+    plain = data_utils.load_dataset("h36m", str(tmp_path / "d" / "h3.6m"), actions="walking",
+                                    cache_dir="")
+    assert plain.validation_holdout is None and plain.validation == {}
+    with pytest.raises(ValueError, match="no validation split"):
+        plain.validation_split()
+    # S11 is gone now: asking for it is an error that names what was looked for.
+    with pytest.raises(DataError, match="--validation=S11: none of the held-out files.*S11"):
+        data_utils.load_dataset("h36m", top, actions="walking", cache_dir="", validation="S11")
+
+
+@pytest.mark.parametrize("dataset, spec, message", [
+    ("h36m", "S5", "S5 is the test subject"),
+    ("h36m", "S2", "one of the training subjects S1, S6, S7, S8, S9, S11"),
+    ("synthetic", "eleven", "--validation='eleven'"),
+    ("cmu", "S11", "a training trial number"),
+    ("cmu", "0", "a training trial number"),
+])
+def test_bad_validation_specs_name_the_flag(dataset, spec, message):
+    with pytest.raises(ValueError, match=message):
+        data_utils.parse_validation(spec, dataset)
+
+
+def test_validation_spec_forms():
+    assert data_utils.parse_validation("S11", "h36m") == 11
+    assert data_utils.parse_validation("s9", "synthetic") == 9
+    assert data_utils.parse_validation("6", "h36m") == 6
+    assert data_utils.parse_validation("5", "cmu") == 5
+    assert data_utils.parse_validation(None, "cmu") is None
+    assert data_utils.parse_validation("", "h36m") is None
+
+
+def test_cmu_validation_trial_and_a_missing_one(tmp_path, caplog):
+    top = _tiny_cmu(tmp_path)
+    os.remove(os.path.join(top, "train", "running", "running_5.txt"))
+    with caplog.at_level(logging.WARNING, logger="data_utils"):
+        ds = data_utils.load_dataset("cmu", top, cache_dir="", actions="jumping,running",
+                                     validation="5")
+    assert ds.validation_holdout == "trial 5"
+    assert not [n for n in ds.train_names if n.endswith("_5.txt")]
+    assert len(ds.train_names) == 8 and set(ds.test) == {"jumping", "running"}
+    assert set(ds.validation) == {"jumping"}
+    assert ds.validation["jumping"].observed.shape == ds.test["jumping"].observed.shape
+    assert "cmu_mocap/train/running/running_5.txt missing" in ds.validation_skipped["running"]
+    assert "cmu_mocap/train/running/running_5.txt" in ds.missing_files
+    result = data_utils.evaluate(data_utils.zero_velocity_predictor, ds.validation_split(),
+                                 with_mpjpe=False)
+    assert list(result["actions"]) == ["jumping"] and "running" in result["skipped"]

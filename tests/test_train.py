@@ -178,6 +178,8 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     (["--lr_schedule=exponential", "--lr_decay_rate=0"], "--lr_decay_rate=0.0 must be in (0, 1]"),
     (["--lr_schedule=linear"], "lr_schedule"),
     (["--lr_decay_steps=-1"], "--lr_decay_steps=-1 must be >= 0"),
+    (["--validation=S5"], "--validation='S5': for synthetic, one of the training subjects"),
+    (["--validation=S11", "--eval_every=0"], "--validation=S11 needs periodic evaluations"),
 ])
 def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
     d = str(tmp_path / "run")
@@ -398,3 +400,79 @@ def test_bf16_on_a_cpu_without_bf16_products_warns(tmp_path):
                           env={"CHA_CPUINFO": str(cpuinfo)})
         warned = "without native bfloat16 products (Test epyc" in proc.stderr
         assert warned == warns, proc.stderr[-2000:]
+
+
+def test_validation_split_is_scored_and_selects_a_step(tmp_path):
+    """--validation holds S11 out, each evaluation scores it, and
+    --checkpoint=best_validation picks the evaluated step of lowest error."""
+    d = str(tmp_path / "run")
+    out = run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=6", "--lr=3e-3",
+                                            "--eval_every=2", "--validation=S11"]).stdout
+    assert "validation: S11 held out of training" in out
+    assert out.count("validation (S11) average") == 3
+    history = [json.loads(line) for line in open(os.path.join(d, "eval_history.jsonl"))]
+    assert [h["step"] for h in history] == [2, 4, 6]
+    assert all(h["validation"]["holdout"] == "S11" and len(h["validation"]["average"]["mean"]) == 8
+               for h in history)
+    # Validation and test windows are different data: their errors differ.
+    assert not np.allclose(history[0]["validation"]["average"]["mean"],
+                           history[0]["average"]["mean"])
+    config = json.load(open(os.path.join(d, "config.json")))
+    assert config["flags"]["validation"] == "S11"
+    assert config["train_files"] and not [n for n in config["train_files"] if "/S11/" in n]
+    from cha_tf import run_config
+    scores = {h["step"]: np.mean(h["validation"]["average"]["mean"]) for h in history}
+    best = min(scores, key=lambda k: (scores[k], k))
+    assert run_config.best_validation_step(d)[0] == best
+    assert f"best validation step so far: {best}" in out
+    picked = str(tmp_path / "best.json")
+    run_script(["eval.py", f"--model_dir={d}", "--checkpoint=best_validation",
+                f"--output_json={picked}"])
+    np.testing.assert_allclose(json.load(open(picked))["average"]["mean"],
+                               history[[h["step"] for h in history].index(best)]["average"]["mean"],
+                               atol=1e-6)
+    published = str(tmp_path / "published")
+    run_script(["tools/publish_run.py", f"--model_dir={d}", f"--output_dir={published}",
+                "--checkpoint=best_validation"])
+    record = json.load(open(os.path.join(published, "run.json")))
+    assert record["checkpoint_selection"]["step"] == best == record["iterations_this_run"]
+    assert record["checkpoint_selection"]["holdout"] == "S11"
+    assert record["checkpoint"].endswith(f"ckpt-{best}")
+    # Another holdout is another training set: resuming with it is refused.
+    proc = run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=8", "--lr=3e-3",
+                                             "--eval_every=2", "--validation=S9"], check=False)
+    assert proc.returncode != 0 and "--validation=S11 there, S9 now" in proc.stderr
+    # A run without a validation split has nothing to select.
+    plain = str(tmp_path / "plain")
+    run_script(["train.py"] + TINY + [f"--model_dir={plain}", "--iterations=2", "--eval_every=2"])
+    bad = run_script(["eval.py", f"--model_dir={plain}", "--checkpoint=best_validation"],
+                     check=False)
+    assert bad.returncode != 0 and "has no validation errors" in bad.stderr
+    assert "Traceback" not in bad.stderr
+
+
+def test_best_validation_step_reads_the_history(tmp_path):
+    from cha_tf import run_config
+    path = tmp_path / "eval_history.jsonl"
+
+    def line(step, validation=None):
+        entry = {"step": step, "average": {"mean": [9.0, 9.0]}}
+        if validation is not None:
+            entry["validation"] = {"holdout": "S11", "average": {"mean": validation}}
+        return json.dumps(entry) + "\n"
+
+    with pytest.raises(ValueError, match="has no validation errors"):
+        run_config.best_validation_step(str(tmp_path))
+    path.write_text(line(2, [1.0, 1.0]) + line(4, [0.5, 0.7]) + line(6, [0.7, 0.5]) + line(8))
+    assert run_config.validation_history(str(tmp_path)) == [
+        (2, "S11", 1.0), (4, "S11", pytest.approx(0.6)), (6, "S11", pytest.approx(0.6))]
+    assert run_config.best_validation_step(str(tmp_path))[0] == 4  # the earlier of a tie
+    assert run_config.resolve_checkpoint_spec(str(tmp_path), "best_validation") == "4"
+    assert run_config.resolve_checkpoint_spec(str(tmp_path), "6") == "6"
+    assert run_config.resolve_checkpoint_spec(str(tmp_path), None) is None
+    # A step evaluated again (a resumed run) counts with its last entry.
+    path.write_text(path.read_text() + line(2, [0.1, 0.1]))
+    assert run_config.best_validation_step(str(tmp_path))[:2] == (2, "S11")
+    path.write_text(path.read_text() + "{not json\n")
+    with pytest.raises(ValueError, match="eval_history.jsonl, line 6: not JSON"):
+        run_config.best_validation_step(str(tmp_path))

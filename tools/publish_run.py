@@ -43,9 +43,10 @@ _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or
                                 "(not needed for synthetic runs).")
 _OUTPUT_DIR = flags.DEFINE_string("output_dir", None, "The results folder to (re)write.")
 _CHECKPOINT = flags.DEFINE_string(
-    "checkpoint", None, "Step of the run (default: latest), or a comma list of steps whose "
-    "weights are averaged and published (stochastic weight averaging; the curves and "
-    "iteration count run to the last step).")
+    "checkpoint", None, "Step of the run (default: latest), best_validation (the evaluated "
+    "step of lowest validation error, for runs trained with --validation), or a comma list of "
+    "steps whose weights are averaged and published (stochastic weight averaging; the curves "
+    "and iteration count run to the last step).")
 _PRETRAINED_DIR = flags.DEFINE_string(
     "pretrained_dir", None, "Also write the checkpoint as a pretrained folder here and publish "
     "the numbers of those (float16) weights.")
@@ -149,8 +150,16 @@ def main(argv):
     import tensorflow as tf
 
     ckpt_dir = os.path.join(model_dir, "checkpoints")
+    selection = None
     try:
-        steps = run_config.parse_checkpoint_steps(_CHECKPOINT.value)
+        checkpoint_spec = run_config.resolve_checkpoint_spec(model_dir, _CHECKPOINT.value)
+        if checkpoint_spec != _CHECKPOINT.value:
+            best, holdout, score = run_config.best_validation_step(model_dir)
+            selection = {"rule": run_config.BEST_VALIDATION, "step": best, "holdout": holdout,
+                         "validation_mean_error": score}
+            print(f"--checkpoint={_CHECKPOINT.value}: step {best} (mean validation error "
+                  f"{score:.4f}, {holdout} held out)", flush=True)
+        steps = run_config.parse_checkpoint_steps(checkpoint_spec)
         paths = [run_config.checkpoint_path(model_dir, s) for s in steps]
     except (ValueError, FileNotFoundError) as e:
         raise app.UsageError(str(e)) from None
@@ -165,7 +174,7 @@ def main(argv):
         step = str(run_config.checkpoint_step(ckpt_path))
     source, created, scratch = model_dir, None, None
     precision = [f"--precision={_PRECISION.value}"] if _PRECISION.value else []
-    checkpoint_arg = _CHECKPOINT.value if averaged else step
+    checkpoint_arg = checkpoint_spec if averaged else step
     if _PRETRAINED_DIR.value:
         _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
               f"--checkpoint={checkpoint_arg}", f"--output_dir={_PRETRAINED_DIR.value}"]
@@ -213,6 +222,7 @@ def main(argv):
             "init_from": config.get("init_from"),
             "checkpoint": os.path.relpath(ckpt_path, ROOT),
             "averaged_checkpoints": averaged or None,
+            "checkpoint_selection": selection,
             "iterations": run_config.total_iterations(config, ckpt_path),
             "iterations_this_run": int(step),
             "compute_seconds": round(_compute_seconds(metrics)),
