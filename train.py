@@ -326,6 +326,13 @@ def main(argv):
             "replicas": strategy.num_replicas_in_sync})
     if init_weights is not None:
         print(f"warm start from {init_record['checkpoint']} (fresh optimizer, step 0)", flush=True)
+        if dataset.validation_holdout:
+            source_files = run_config.read_run_config(_INIT_FROM.value).get("train_files") or []
+            seen = [n for n in source_files if n in dataset.validation_names]
+            if seen:
+                print(f"warning: the --init_from weights were trained on {len(seen)} file(s) "
+                      f"this run holds out for validation (e.g. {seen[0]}): its validation "
+                      "errors are not those of unseen data", file=sys.stderr, flush=True)
     print(f"model: {trainer.model.count_params():,} parameters; {strategy.num_replicas_in_sync} "
           f"replica(s); model_dir {model_dir}", flush=True)
     try:

@@ -62,6 +62,7 @@ class MotionDataset:
       validation: action -> ``TestWindows`` drawn from the held-out files with
         the test protocol (empty without a holdout).
       validation_skipped: action -> reason it has no validation windows.
+      validation_names: the held-out files that were read.
     """
     name: str
     protocol: str
@@ -76,6 +77,7 @@ class MotionDataset:
     validation_holdout: str = None
     validation: dict = dataclasses.field(default_factory=dict)
     validation_skipped: dict = dataclasses.field(default_factory=dict)
+    validation_names: list = dataclasses.field(default_factory=list)
 
     @property
     def num_raw_dims(self):
@@ -329,7 +331,9 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                          actions=tuple(actions), train_sequences=train_sequences,
                          train_names=train_names, test=test, skipped=skipped,
                          missing_files=missing, validation_holdout=holdout_name,
-                         validation=validation_windows, validation_skipped=validation_skipped)
+                         validation=validation_windows, validation_skipped=validation_skipped,
+                         validation_names=[f"{top}/{rel}" for key, rel in validation_paths
+                                           if key in validation_raw])
 
 
 def dataset_family(name):

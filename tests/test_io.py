@@ -150,6 +150,8 @@ def test_validation_subject_is_held_out_of_training_and_statistics(tmp_path):
     assert ds.validation_holdout == "S11" and set(ds.validation) == {"walking", "eating"}
     assert ds.train_names and not [n for n in ds.train_names if "/S11/" in n]
     assert len(ds.train_sequences) == 5 * 2 * 2
+    assert sorted(ds.validation_names) == sorted(
+        f"h3.6m/dataset/S11/{a}_{i}.txt" for a in ("walking", "eating") for i in (1, 2))
     # The same as a download without S11 at all: statistics and test windows.
     import shutil
     shutil.rmtree(os.path.join(top, "dataset", "S11"))

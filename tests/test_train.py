@@ -402,7 +402,7 @@ def test_bf16_on_a_cpu_without_bf16_products_warns(tmp_path):
         assert warned == warns, proc.stderr[-2000:]
 
 
-def test_validation_split_is_scored_and_selects_a_step(tmp_path):
+def test_validation_split_is_scored_and_selects_a_step(tmp_path, tiny_run):
     """--validation holds S11 out, each evaluation scores it, and
     --checkpoint=best_validation picks the evaluated step of lowest error."""
     d = str(tmp_path / "run")
@@ -449,6 +449,12 @@ def test_validation_split_is_scored_and_selects_a_step(tmp_path):
                      check=False)
     assert bad.returncode != 0 and "has no validation errors" in bad.stderr
     assert "Traceback" not in bad.stderr
+    # Warm-start weights that trained on the held-out files are named as such.
+    warm = run_script(["train.py"] + TINY + [f"--model_dir={tmp_path / 'warm'}", "--iterations=2",
+                                             "--eval_every=2", "--validation=S11",
+                                             f"--init_from={tiny_run}"])
+    assert "were trained on 6 file(s) this run holds out" in warm.stderr
+    assert "h3.6m/dataset/S11/" in warm.stderr
 
 
 def test_best_validation_step_reads_the_history(tmp_path):
