@@ -133,7 +133,8 @@ def plot_error_curves(path, curves, title=""):
 
 def plot_training_curves(path, runs, horizons_ms=(80, 400, 1000), zero_velocity=None, title="",
                          smooth=10, points=None):
-    """Training loss and periodic test error against the training step.
+    """Training loss and periodic test error (and validation error, when the
+    history has it) against the training step.
 
     ``runs`` = {label: (metrics, eval_history)}: the rows of a run's
     ``metrics.jsonl`` (``step``, ``loss``) and ``eval_history.jsonl`` (``step``,
@@ -168,6 +169,14 @@ def plot_training_curves(path, runs, horizons_ms=(80, 400, 1000), zero_velocity=
             if pts:
                 ax_err.plot(*zip(*pts), color=color, marker="o", ms=3,
                             ls=("-", "--", "-.", ":")[j % 4], label=f"{label}, {ms} ms")
+            # A held-out split's errors (train.py --validation), fainter, square markers.
+            val = [(h["step"], h["validation"]["average"]["mean"][h["horizons_ms"].index(ms)],
+                    h["validation"].get("holdout")) for h in history
+                   if (h.get("validation") or {}).get("average", {}).get("mean")]
+            if val:
+                ax_err.plot([v[0] for v in val], [v[1] for v in val], color=color, marker="s",
+                            ms=3, alpha=0.45, lw=1, ls=("-", "--", "-.", ":")[j % 4],
+                            label=f"{label}, validation ({val[-1][2]}), {ms} ms")
     for i, (label, (step, point_horizons, errors)) in enumerate((points or {}).items()):
         point_horizons = list(point_horizons)
         for j, ms in enumerate(horizons_ms):

@@ -227,6 +227,14 @@ def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path):
                                           [0.5 * e for e in history[-1]["average"]["mean"]])})
     drawn = matplotlib.image.imread(with_point)
     assert drawn.shape != image.shape or (drawn != image).any()
+    # A run trained with --validation: its held-out errors are drawn too.
+    validated = [dict(h, validation={"holdout": "S11", "average": {
+        "mean": [0.7 * e for e in h["average"]["mean"]]}}) for h in history]
+    with_validation = str(tmp_path / "validation.png")
+    plot_training_curves(with_validation, {"tiny": (metrics, validated)}, zero_velocity=zv,
+                         smooth=2)
+    drawn = matplotlib.image.imread(with_validation)
+    assert drawn.shape != image.shape or (drawn != image).any()
     with pytest.raises(ValueError, match="point 'mean' has no 80 ms horizon"):
         plot_training_curves(str(tmp_path / "z.png"), {"tiny": (metrics, history)},
                              points={"mean": (1, [160], [0.3])})
