@@ -58,7 +58,8 @@ _VALIDATION = flags.DEFINE_string(
     "neither train nor enter the normalisation statistics; every periodic evaluation also "
     "scores its windows (drawn with --protocol) into eval_history.jsonl, and the run ends "
     "naming the step of lowest validation error (--checkpoint=best_validation in eval.py, "
-    "publish_run and cha_tf.pretrained). Default: none (the paper's training set).")
+    "publish_run and cha_tf.pretrained). Pair it with --protocol=256: 8 windows of a held-out "
+    "split are too few to choose between steps. Default: none (the paper's training set).")
 _STRATEGY = flags.DEFINE_enum("strategy", "default", ["default", "mirrored", "multi_worker"],
                               "tf.distribute strategy; multi_worker reads TF_CONFIG.")
 _NUM_CPU_DEVICES = flags.DEFINE_integer(
