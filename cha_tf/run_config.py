@@ -159,9 +159,11 @@ HISTORY_FILE = "eval_history.jsonl"
 
 def validation_history(model_dir):
     """``[(step, holdout, mean error over the horizons of the validation
-    average)]`` from a run's ``eval_history.jsonl``, one entry per evaluated step
-    (the last if a step was evaluated twice), in step order. Steps evaluated
-    without a validation split are left out."""
+    average)]`` from a run's ``eval_history.jsonl``, one entry per evaluated step,
+    in step order. A step evaluated twice (a resumed run that redid steps after
+    its last checkpoint) counts with its first entry: the weights kept in
+    ``checkpoints/evaluated/`` are those of the first evaluation. Steps
+    evaluated without a validation split are left out."""
     path = os.path.join(model_dir, HISTORY_FILE)
     by_step = {}
     if os.path.isfile(path):
@@ -175,8 +177,8 @@ def validation_history(model_dir):
                     raise ValueError(f"{path}, line {number}: not JSON ({e})") from None
                 mean = ((entry.get("validation") or {}).get("average") or {}).get("mean")
                 if mean and "step" in entry:
-                    by_step[int(entry["step"])] = (entry["validation"].get("holdout"),
-                                                   sum(mean) / len(mean))
+                    by_step.setdefault(int(entry["step"]), (entry["validation"].get("holdout"),
+                                                            sum(mean) / len(mean)))
     return [(step, holdout, score) for step, (holdout, score) in sorted(by_step.items())]
 
 

@@ -476,9 +476,12 @@ def test_best_validation_step_reads_the_history(tmp_path):
     assert run_config.resolve_checkpoint_spec(str(tmp_path), "best_validation") == "4"
     assert run_config.resolve_checkpoint_spec(str(tmp_path), "6") == "6"
     assert run_config.resolve_checkpoint_spec(str(tmp_path), None) is None
-    # A step evaluated again (a resumed run) counts with its last entry.
-    path.write_text(path.read_text() + line(2, [0.1, 0.1]))
-    assert run_config.best_validation_step(str(tmp_path))[:2] == (2, "S11")
+    # A step evaluated again (a resumed run) counts with its first entry, the one
+    # whose weights checkpoints/evaluated/ keeps.
+    path.write_text(path.read_text() + line(2, [0.1, 0.1]) + line(6, [0.1, 0.1]))
+    assert run_config.best_validation_step(str(tmp_path))[0] == 4
+    path.write_text(line(6, [0.1, 0.1]) + path.read_text())
+    assert run_config.best_validation_step(str(tmp_path))[:2] == (6, "S11")
     path.write_text(path.read_text() + "{not json\n")
-    with pytest.raises(ValueError, match="eval_history.jsonl, line 6: not JSON"):
+    with pytest.raises(ValueError, match="eval_history.jsonl, line 8: not JSON"):
         run_config.best_validation_step(str(tmp_path))
