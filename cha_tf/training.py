@@ -25,6 +25,7 @@ import tensorflow as tf
 
 from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
+from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest",
            "split_cpu_devices", "set_threads", "resolve_threads", "LR_SCHEDULES",
@@ -358,7 +359,6 @@ class Trainer:
         return path
 
     def _keep_weights(self, step):
-        from cha_tf.run_config import EVALUATED_DIR
         prefix = os.path.join(self.manager.directory, EVALUATED_DIR, f"ckpt-{int(step)}")
         if not tf.io.gfile.exists(prefix + ".index"):
             weights_only = tf.train.Checkpoint(model=self.model)
@@ -373,7 +373,7 @@ class Trainer:
         result = self.evaluate_fn(keras_predictor(self.model))
         result["step"] = int(step)
         if self.is_chief:
-            with open(os.path.join(self.model_dir, "eval_history.jsonl"), "a") as f:
+            with open(os.path.join(self.model_dir, HISTORY_FILE), "a") as f:
                 f.write(json.dumps(result) + "\n")
             if writer is not None:
                 with writer.as_default(step=step):

@@ -172,9 +172,11 @@ def _cmu_windows(seq, where, protocol, stats, label):
     return _test_windows(windows, stats, starts, [1] * len(starts), mask_from_window=True), None
 
 
-def _h36m_windows(seqs, wheres, protocol, stats, label):
+def _h36m_windows(raw, subject, action, top, protocol, stats, label):
     """``(TestWindows, None)`` from the two 50 Hz sub-actions of one subject's
-    action (the test protocol's draw), or ``(None, reason)``."""
+    action in ``raw`` (the test protocol's draw), or ``(None, reason)``."""
+    seqs = [raw.get((subject, action, sa)) for sa in h36m.SUBACTIONS]
+    wheres = [f"{top}/{h36m.relpath(subject, action, sa)}" for sa in h36m.SUBACTIONS]
     absent = [w for s, w in zip(seqs, wheres) if s is None]
     if absent:
         return None, f"{label} file(s) missing: " + ", ".join(absent)
@@ -185,6 +187,15 @@ def _h36m_windows(seqs, wheres, protocol, stats, label):
     windows = np.stack([seqs[sa - 1][s:s + OBSERVED + HORIZON] for sa, s in draws])
     return _test_windows(windows, stats, [s for _, s in draws], [sa for sa, _ in draws],
                          mask_from_window=False), None
+
+
+def _keep(action, made, windows, skipped):
+    """File a ``(TestWindows, None)`` / ``(None, reason)`` pair under ``action``."""
+    made_windows, reason = made
+    if made_windows is None:
+        skipped[action] = reason
+    else:
+        windows[action] = made_windows
 
 
 def _test_windows(windows, stats, starts, subs, mask_from_window):
@@ -303,26 +314,18 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
     validation_windows, validation_skipped = {}, {}
     for a in actions:
         if name == "cmu":
-            where = f"{top}/{cmu.test_relpath(a)}"
-            test[a], skipped[a] = _cmu_windows(test_raw.get((a, 1)), where, protocol, stats,
-                                               "test")
+            _keep(a, _cmu_windows(test_raw.get((a, 1)), f"{top}/{cmu.test_relpath(a)}",
+                                  protocol, stats, "test"), test, skipped)
             if holdout is not None:
-                where = f"{top}/{cmu.train_relpath(a, holdout)}"
-                validation_windows[a], validation_skipped[a] = _cmu_windows(
-                    validation_raw.get((a, holdout)), where, protocol, stats, "validation")
+                _keep(a, _cmu_windows(validation_raw.get((a, holdout)),
+                                      f"{top}/{cmu.train_relpath(a, holdout)}", protocol, stats,
+                                      "validation"), validation_windows, validation_skipped)
             continue
-        for subject, raw, out, out_skipped, label in (
-                [(h36m.TEST_SUBJECT, test_raw, test, skipped, "test")]
-                + ([(holdout, validation_raw, validation_windows, validation_skipped,
-                     "validation")] if holdout is not None else [])):
-            out[a], out_skipped[a] = _h36m_windows(
-                [raw.get((subject, a, sa)) for sa in h36m.SUBACTIONS],
-                [f"{top}/{h36m.relpath(subject, a, sa)}" for sa in h36m.SUBACTIONS],
-                protocol, stats, label)
-    test = {a: w for a, w in test.items() if w is not None}
-    skipped = {a: r for a, r in skipped.items() if r is not None}
-    validation_windows = {a: w for a, w in validation_windows.items() if w is not None}
-    validation_skipped = {a: r for a, r in validation_skipped.items() if r is not None}
+        _keep(a, _h36m_windows(test_raw, h36m.TEST_SUBJECT, a, top, protocol, stats, "test"),
+              test, skipped)
+        if holdout is not None:
+            _keep(a, _h36m_windows(validation_raw, holdout, a, top, protocol, stats,
+                                   "validation"), validation_windows, validation_skipped)
     holdout_name = None
     if holdout is not None:
         holdout_name = f"trial {holdout}" if name == "cmu" else f"S{holdout}"

@@ -152,9 +152,10 @@ def main(argv):
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     selection = None
     try:
-        checkpoint_spec = run_config.resolve_checkpoint_spec(model_dir, _CHECKPOINT.value)
-        if checkpoint_spec != _CHECKPOINT.value:
+        checkpoint_spec = _CHECKPOINT.value
+        if (checkpoint_spec or "").strip() == run_config.BEST_VALIDATION:
             best, holdout, score = run_config.best_validation_step(model_dir)
+            checkpoint_spec = str(best)
             selection = {"rule": run_config.BEST_VALIDATION, "step": best, "holdout": holdout,
                          "validation_mean_error": score}
             print(f"--checkpoint={_CHECKPOINT.value}: step {best} (mean validation error "
