@@ -3,6 +3,7 @@
   python eval.py --dataset=h36m --data_dir=h3.6m.zip --baseline=zero_velocity
   python eval.py --model_dir=RUN --data_dir=h3.6m.zip [--checkpoint=N] --protocol=256
   python eval.py --saved_model=EXPORT/1 --data_dir=h3.6m.zip --plot_dir=plots
+  python eval.py --model_dir=RUN --data_dir=h3.6m.zip --validation=S11 --protocol=256
 
 The dataset and statistics of a trained model come from its run directory
 (or the SavedModel's metadata); they are never recomputed from other data.
@@ -21,6 +22,12 @@ _DATASET = flags.DEFINE_enum("dataset", None, ["h36m", "cmu", "synthetic"],
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder.")
 _PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"],
                               "srnn8: the 8 windows per action of the paper; 256: 256 windows.")
+_VALIDATION = flags.DEFINE_string(
+    "validation", None, "Score a split held out of training instead of the test windows: a "
+    "training subject for h36m and synthetic (e.g. S11), a training trial for cmu (e.g. 5), as "
+    "train.py --validation; its windows are drawn with --protocol, and the report leaves out "
+    "the paper's rows (test-set errors). A --model_dir whose weights trained on those files "
+    "gets a warning. Default: the test set.")
 _BASELINE = flags.DEFINE_enum("baseline", None, ["zero_velocity"],
                               "Score a baseline instead of a model.")
 _MODEL_DIR = flags.DEFINE_string("model_dir", None, "A train.py run directory.")
@@ -125,9 +132,31 @@ def main(argv):
     if dataset_name != "synthetic" and not _DATA_DIR.value:
         raise app.UsageError(f"--data_dir is required for --dataset={dataset_name}")
 
+    if _VALIDATION.value:
+        try:
+            data_utils.parse_validation(_VALIDATION.value, dataset_name)
+        except ValueError as e:
+            raise app.UsageError(str(e)) from None
+
     dataset = data_utils.load_dataset(dataset_name, _DATA_DIR.value, actions=_ACTIONS.value,
                                       protocol=_PROTOCOL.value, stats=stats,
-                                      cache_dir=_CACHE_DIR.value, load_train=stats is None)
+                                      cache_dir=_CACHE_DIR.value, load_train=stats is None,
+                                      validation=_VALIDATION.value)
+    if _VALIDATION.value:
+        dataset = dataset.validation_split()
+        print(f"scoring the validation split: {dataset.validation_holdout} "
+              f"({len(dataset.validation_names)} files), not the test set", flush=True)
+        if not dataset.test:
+            raise app.UsageError(f"--validation={_VALIDATION.value}: no action has windows "
+                                 f"({dataset.skipped})")
+        if _MODEL_DIR.value:
+            seen, complete = run_config.trained_on(config, dataset.validation_names)
+            if seen or not complete:
+                print(f"warning: {_MODEL_DIR.value}'s weights were trained on "
+                      + (f"{len(seen)} of the held-out files (e.g. {seen[0]})" if seen else
+                         "files that cannot all be read back (a warm start's source is "
+                         "missing), perhaps the held-out ones")
+                      + ": this is not an error on unseen data", file=sys.stderr, flush=True)
     result, preds = data_utils.evaluate(predictor, dataset, model_name=model_name,
                                         return_predictions=True)
     baselines = {}
@@ -147,6 +176,7 @@ def main(argv):
         from data_utils import plots
         os.makedirs(_PLOT_DIR.value, exist_ok=True)
         windows = [int(w) for w in _PLOT_WINDOWS.value.split(",") if w.strip()]
+        split = "" if dataset.split == "test" else f"_{dataset.split}"
         for action in [a.strip() for a in _PLOT_ACTIONS.value.split(",") if a.strip()]:
             if action not in dataset.test:
                 print(f"warning: cannot plot {action}: not scored "
@@ -156,7 +186,7 @@ def main(argv):
             for w in windows:
                 if not 0 <= w < tw.observed.shape[0]:
                     raise app.UsageError(f"--plot_windows: {action} has windows 0..{tw.observed.shape[0] - 1}")
-                stem = os.path.join(_PLOT_DIR.value, f"{dataset_name}_{action}_w{w}")
+                stem = os.path.join(_PLOT_DIR.value, f"{dataset_name}{split}_{action}_w{w}")
                 title = f"{model_name}: {action}, window {w}"
                 plots.plot_strip(stem + ".png", tw.observed_raw[w], tw.future_raw[w],
                                  preds[action][w], dataset.skeleton, title)
@@ -166,11 +196,16 @@ def main(argv):
         curves = {model_name: (result["horizons_ms"], result["average"].get("mean", []))}
         for b, r in baselines.items():
             curves[b] = (r["horizons_ms"], r["average"].get("mean", []))
-        for model, (values, srcs) in report.published_rows(dataset_name, "average", result["horizons_ms"]).items():
-            curves[f"{model} (paper, all actions)"] = (result["horizons_ms"], values)
-        path = os.path.join(_PLOT_DIR.value, f"{dataset_name}_error_vs_horizon_{_PROTOCOL.value}.png")
-        plots.plot_error_curves(path, curves, f"{dataset_name}, protocol {_PROTOCOL.value}, "
-                                "average over scored actions")
+        if not split:  # the paper's rows are test-set errors
+            for model, (values, srcs) in report.published_rows(
+                    dataset_name, "average", result["horizons_ms"]).items():
+                curves[f"{model} (paper, all actions)"] = (result["horizons_ms"], values)
+        path = os.path.join(_PLOT_DIR.value,
+                            f"{dataset_name}{split}_error_vs_horizon_{_PROTOCOL.value}.png")
+        title = f"{dataset_name}, protocol {_PROTOCOL.value}, average over scored actions"
+        if split:
+            title += f", {dataset.split} ({dataset.validation_holdout} held out)"
+        plots.plot_error_curves(path, curves, title)
         print(f"wrote {path}")
     return 0
 

@@ -56,10 +56,14 @@ _VALIDATION = flags.DEFINE_string(
     "validation", None, "Hold part of the training data out for model selection: a training "
     "subject for h36m and synthetic (e.g. S11), a training trial for cmu (e.g. 5). Its files "
     "neither train nor enter the normalisation statistics; every periodic evaluation also "
-    "scores its windows (drawn with --protocol) into eval_history.jsonl, and the run ends "
+    "scores its windows (drawn with --validation_protocol) into eval_history.jsonl, and the run ends "
     "naming the step of lowest validation error (--checkpoint=best_validation in eval.py, "
-    "publish_run and cha_tf.pretrained). Pair it with --protocol=256: 8 windows of a held-out "
-    "split are too few to choose between steps. Default: none (the paper's training set).")
+    "publish_run and cha_tf.pretrained). Default: none (the paper's training set).")
+_VALIDATION_PROTOCOL = flags.DEFINE_enum(
+    "validation_protocol", None, ["srnn8", "256"],
+    "With --validation: the window draw of the held-out split (default: --protocol). 256 is "
+    "recommended: 8 windows per action of a held-out split are too few to choose between "
+    "steps, and the test windows can stay at the paper's 8.")
 _STRATEGY = flags.DEFINE_enum("strategy", "default", ["default", "mirrored", "multi_worker"],
                               "tf.distribute strategy; multi_worker reads TF_CONFIG.")
 _NUM_CPU_DEVICES = flags.DEFINE_integer(
@@ -151,6 +155,8 @@ def _validate():
         if not _EVAL_EVERY.value:
             errors.append(f"--validation={_VALIDATION.value} needs periodic evaluations "
                           "(--eval_every > 0) to select a step")
+    elif _VALIDATION_PROTOCOL.value:
+        errors.append(f"--validation_protocol={_VALIDATION_PROTOCOL.value} needs --validation")
     if _INIT_CHECKPOINT.value and not _INIT_FROM.value:
         errors.append("--init_checkpoint needs --init_from")
     if _INIT_FROM.value and not os.path.isfile(os.path.join(_INIT_FROM.value, "config.json")):
@@ -240,9 +246,11 @@ def main(argv):
     if os.path.isfile(config_path):
         previous = run_config.read_run_config(model_dir)
         before = dict(previous["flags"], lr_schedule=previous.get(
-            "lr_schedule", run_config.lr_schedule_record(previous["flags"])))
-        now = dict(flag_values, lr_schedule=lr_schedule)
-        changed = [k for k in run_config.RESUME_KEYS + ("lr_schedule",)
+            "lr_schedule", run_config.lr_schedule_record(previous["flags"])),
+            validation_protocol=run_config.validation_protocol(previous["flags"]))
+        now = dict(flag_values, lr_schedule=lr_schedule,
+                   validation_protocol=run_config.validation_protocol(flag_values))
+        changed = [k for k in run_config.RESUME_KEYS + ("lr_schedule", "validation_protocol")
                    if before.get(k) != now.get(k)]
         if changed:
             raise app.UsageError(
@@ -261,12 +269,13 @@ def main(argv):
     dataset = data_utils.load_dataset(
         _DATASET.value, _DATA_DIR.value, actions=_ACTIONS.value, protocol=_PROTOCOL.value,
         stats=stats, cache_dir=_CACHE_DIR.value, synthetic_seed=_SYNTHETIC_SEED.value,
-        validation=_VALIDATION.value)
+        validation=_VALIDATION.value, validation_protocol=_VALIDATION_PROTOCOL.value)
     print(f"loaded {len(dataset.train_sequences)} training sequences, "
           f"{dataset.stats.num_used_dims} used dims, test actions: {', '.join(dataset.test)} "
           f"({time.time() - t:.1f}s); skipped: {dataset.skipped or 'none'}", flush=True)
     if dataset.validation_holdout:
-        print(f"validation: {dataset.validation_holdout} held out of training; actions "
+        print(f"validation: {dataset.validation_holdout} held out of training, "
+              f"{dataset.validation_protocol} windows; actions "
               f"{', '.join(dataset.validation) or 'none'}; skipped: "
               f"{dataset.validation_skipped or 'none'}", flush=True)
         if not dataset.validation:
@@ -286,10 +295,9 @@ def main(argv):
         result = data_utils.evaluate(predictor, dataset, model_name="CHA (this run)",
                                      with_mpjpe=False)
         if dataset.validation_holdout:
-            result["validation"] = dict(
-                data_utils.evaluate(predictor, dataset.validation_split(),
-                                    model_name="CHA (this run)", with_mpjpe=False),
-                holdout=dataset.validation_holdout)
+            result["validation"] = data_utils.evaluate(
+                predictor, dataset.validation_split(), model_name="CHA (this run)",
+                with_mpjpe=False)
         return result
 
     init_weights, init_record = _initial_weights(model_kwargs, model_dir)
@@ -328,12 +336,16 @@ def main(argv):
     if init_weights is not None:
         print(f"warm start from {init_record['checkpoint']} (fresh optimizer, step 0)", flush=True)
         if dataset.validation_holdout:
-            source_files = run_config.read_run_config(_INIT_FROM.value).get("train_files") or []
-            seen = [n for n in source_files if n in dataset.validation_names]
+            seen, complete = run_config.trained_on(run_config.read_run_config(_INIT_FROM.value),
+                                                    dataset.validation_names)
             if seen:
                 print(f"warning: the --init_from weights were trained on {len(seen)} file(s) "
                       f"this run holds out for validation (e.g. {seen[0]}): its validation "
                       "errors are not those of unseen data", file=sys.stderr, flush=True)
+            elif not complete:
+                print("warning: the --init_from weights' own warm start cannot be read, so "
+                      "whether they saw the held-out files is unknown", file=sys.stderr,
+                      flush=True)
     print(f"model: {trainer.model.count_params():,} parameters; {strategy.num_replicas_in_sync} "
           f"replica(s); model_dir {model_dir}", flush=True)
     try:

@@ -11,10 +11,12 @@ import json
 import os
 import subprocess
 import tempfile
+import warnings
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
-           "RESUME_KEYS", "load_run", "lr_schedule_record", "BEST_VALIDATION",
-           "validation_history", "best_validation_step", "resolve_checkpoint_spec"]
+           "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "BEST_VALIDATION",
+           "validation_history", "best_validation_step", "resolve_checkpoint_spec",
+           "training_files", "trained_on", "read_jsonl", "append_jsonl", "HISTORY_FILE"]
 
 CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
@@ -35,6 +37,17 @@ def write_json_atomic(path, obj):
     with os.fdopen(fd, "w") as f:
         json.dump(obj, f, indent=2, sort_keys=True)
     os.replace(tmp, path)
+
+
+def validation_protocol(flags):
+    """The window draw of a run's validation split, from its flags (a dict):
+    ``--validation_protocol``, else ``--protocol``; None without ``--validation``.
+    Compared on resume, as ``RESUME_KEYS`` are, so one run's validation errors
+    stay comparable (records written before the flag existed read as their
+    ``--protocol``)."""
+    if not flags.get("validation"):
+        return None
+    return flags.get("validation_protocol") or flags.get("protocol") or "srnn8"
 
 
 def lr_schedule_record(flags):
@@ -153,8 +166,81 @@ def available_steps(model_dir):
     return sorted(steps - {None})
 
 
+def training_files(config):
+    """The data files a run's weights were trained on: its ``train_files``
+    and, for a warm start, those of the run or pretrained folder it started
+    from, followed while their ``config.json`` can be read. Returns
+    ``(files, complete)``; ``complete`` is False when a warm start's source
+    could not be read, so the list may lack files."""
+    files, visited = list(config.get("train_files") or []), set()
+    while True:
+        source = (config.get("init_from") or {}).get("path")
+        if not source or os.path.abspath(source) in visited:
+            return files, True
+        visited.add(os.path.abspath(source))
+        try:
+            config = read_run_config(source)
+        except (FileNotFoundError, ValueError):
+            return files, False
+        files += [f for f in config.get("train_files") or [] if f not in files]
+
+
+def trained_on(config, names):
+    """``(seen, complete)``: which of ``names`` (e.g. a validation split's
+    files) a run's weights were trained on, through its warm starts
+    (``training_files``); ``complete`` False when a source could not be read."""
+    files, complete = training_files(config)
+    return [n for n in files if n in names], complete
+
+
 BEST_VALIDATION = "best_validation"
 HISTORY_FILE = "eval_history.jsonl"
+
+
+def read_jsonl(path):
+    """The records of a JSON-lines log (``metrics.jsonl``, ``eval_history.jsonl``);
+    ``[]`` when the file does not exist. A line that is not JSON (one cut short
+    by a crash mid-write) is skipped with a warning naming the file and line,
+    so the rest of the log stays usable."""
+    if not os.path.isfile(path):
+        return []
+    records = []
+    with open(path) as f:
+        for number, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError as e:
+                warnings.warn(f"{path}, line {number}: not JSON ({e}); skipped", stacklevel=2)
+    return records
+
+
+def append_jsonl(path, record):
+    """Append ``record`` as one line of a JSON-lines log, first ending a line
+    that a crash left unterminated so that this record stays readable."""
+    line = (json.dumps(record) + "\n").encode()
+    with open(path, "ab+") as f:
+        f.seek(0, os.SEEK_END)
+        if f.tell():
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":
+                line = b"\n" + line
+        f.write(line)
+        f.flush()
+
+
+def _validation_entries(model_dir):
+    """``{step: (holdout, protocol, score)}``: the first validation entry of each step."""
+    by_step = {}
+    for entry in read_jsonl(os.path.join(model_dir, HISTORY_FILE)):
+        validation = entry.get("validation") or {}
+        mean = (validation.get("average") or {}).get("mean")
+        if mean and "step" in entry:
+            by_step.setdefault(int(entry["step"]), (
+                validation.get("holdout"), validation.get("protocol", entry.get("protocol")),
+                sum(mean) / len(mean)))
+    return by_step
 
 
 def validation_history(model_dir):
@@ -164,33 +250,30 @@ def validation_history(model_dir):
     its last checkpoint) counts with its first entry: the weights kept in
     ``checkpoints/evaluated/`` are those of the first evaluation. Steps
     evaluated without a validation split are left out."""
-    path = os.path.join(model_dir, HISTORY_FILE)
-    by_step = {}
-    if os.path.isfile(path):
-        with open(path) as f:
-            for number, line in enumerate(f, 1):
-                if not line.strip():
-                    continue
-                try:
-                    entry = json.loads(line)
-                except json.JSONDecodeError as e:
-                    raise ValueError(f"{path}, line {number}: not JSON ({e})") from None
-                mean = ((entry.get("validation") or {}).get("average") or {}).get("mean")
-                if mean and "step" in entry:
-                    by_step.setdefault(int(entry["step"]), (entry["validation"].get("holdout"),
-                                                            sum(mean) / len(mean)))
-    return [(step, holdout, score) for step, (holdout, score) in sorted(by_step.items())]
+    return [(step, holdout, score)
+            for step, (holdout, _, score) in sorted(_validation_entries(model_dir).items())]
 
 
 def best_validation_step(model_dir):
     """``(step, holdout, score)`` of the evaluated step with the lowest mean
     validation error (the earliest of equal ones); ValueError if the run has
-    none (trained without ``--validation``)."""
-    history = validation_history(model_dir)
-    if not history:
-        raise ValueError(f"--checkpoint={BEST_VALIDATION}: {os.path.join(model_dir, HISTORY_FILE)} "
-                         "has no validation errors (train with --validation=... to have them)")
-    return min(history, key=lambda h: (h[2], h[0]))
+    none (trained without ``--validation``), or if its entries mix held-out
+    splits or window protocols (errors that cannot be compared)."""
+    entries = _validation_entries(model_dir)
+    path = os.path.join(model_dir, HISTORY_FILE)
+    if not entries:
+        raise ValueError(f"--checkpoint={BEST_VALIDATION}: {path} has no validation errors "
+                         "(train with --validation=... to have them)")
+    for what, index in (("held-out splits", 0), ("window protocols", 1)):
+        kinds = {}
+        for step, entry in sorted(entries.items()):
+            kinds.setdefault(entry[index], []).append(step)
+        if len(kinds) > 1:
+            raise ValueError(f"--checkpoint={BEST_VALIDATION}: {path} mixes {what} ("
+                             + "; ".join(f"{k}: steps {v[0]}-{v[-1]}" for k, v in kinds.items())
+                             + "), whose errors cannot be compared; give a step number")
+    step, (holdout, _, score) = min(entries.items(), key=lambda e: (e[1][2], e[0]))
+    return step, holdout, score
 
 
 def resolve_checkpoint_spec(model_dir, spec):

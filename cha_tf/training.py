@@ -25,7 +25,7 @@ import tensorflow as tf
 
 from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
-from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE
+from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest",
            "split_cpu_devices", "set_threads", "resolve_threads", "LR_SCHEDULES",
@@ -373,8 +373,7 @@ class Trainer:
         result = self.evaluate_fn(keras_predictor(self.model))
         result["step"] = int(step)
         if self.is_chief:
-            with open(os.path.join(self.model_dir, HISTORY_FILE), "a") as f:
-                f.write(json.dumps(result) + "\n")
+            append_jsonl(os.path.join(self.model_dir, HISTORY_FILE), result)
             if writer is not None:
                 with writer.as_default(step=step):
                     for name, entry in list(result["actions"].items()) + [
@@ -384,7 +383,9 @@ class Trainer:
                     validation = result.get("validation") or {}
                     for ms, v in zip(result["horizons_ms"],
                                      (validation.get("average") or {}).get("mean", [])):
-                        tf.summary.scalar(f"validation_{result['protocol']}/average/{ms}ms", v)
+                        tf.summary.scalar(
+                            f"validation_{validation.get('protocol', result['protocol'])}"
+                            f"/average/{ms}ms", v)
                 writer.flush()
         if self.is_chief and self.keep_evaluated:
             self._keep_weights(step)
@@ -395,7 +396,8 @@ class Trainer:
         validation = result.get("validation") or {}
         avg = (validation.get("average") or {}).get("mean")
         if avg:
-            self.log(f"eval step {step}: validation ({validation.get('holdout')}) average "
+            self.log(f"eval step {step}: validation ({validation.get('holdout')}, "
+                     f"{validation.get('protocol')}) average "
                      + " ".join(f"{ms}ms={v:.3f}" for ms, v in zip(result["horizons_ms"], avg)))
         return result
 
@@ -440,10 +442,9 @@ class Trainer:
                              f"lr {lr:.3g}  "
                              + (f"{rate:.1f} samples/s  ETA {_fmt(left)}" if rate else "warming up"))
                     if self.is_chief:
-                        with open(metrics_path, "a") as f:
-                            f.write(json.dumps({"step": done, "loss": loss, "l2": reg,
-                                                "lr": lr, "samples_per_s": rate,
-                                                "time": now}) + "\n")
+                        append_jsonl(metrics_path, {"step": done, "loss": loss, "l2": reg,
+                                                    "lr": lr, "samples_per_s": rate,
+                                                    "time": now})
                         with writer.as_default(step=done):
                             tf.summary.scalar("train/d_loss", loss)
                             tf.summary.scalar("train/l2", reg)

@@ -60,9 +60,14 @@ class MotionDataset:
       validation_holdout: what was held out of training for validation
         (``"S11"``, ``"trial 5"``), or None.
       validation: action -> ``TestWindows`` drawn from the held-out files with
-        the test protocol (empty without a holdout).
+        ``validation_protocol`` (empty without a holdout).
       validation_skipped: action -> reason it has no validation windows.
       validation_names: the held-out files that were read.
+      validation_protocol: the protocol of the validation windows (None
+        without a holdout).
+      split: ``"test"``, or ``"validation"`` for what ``validation_split()``
+        returns (``evaluate`` records it, and the report then leaves out the
+        paper's test-set rows).
     """
     name: str
     protocol: str
@@ -78,6 +83,8 @@ class MotionDataset:
     validation: dict = dataclasses.field(default_factory=dict)
     validation_skipped: dict = dataclasses.field(default_factory=dict)
     validation_names: list = dataclasses.field(default_factory=list)
+    validation_protocol: str = None
+    split: str = "test"
 
     @property
     def num_raw_dims(self):
@@ -89,7 +96,10 @@ class MotionDataset:
         if self.validation_holdout is None:
             raise ValueError("this dataset has no validation split; load it with "
                              "load_dataset(..., validation=...)")
-        return dataclasses.replace(self, test=self.validation, skipped=self.validation_skipped)
+        if self.split == "validation":
+            return self
+        return dataclasses.replace(self, test=self.validation, skipped=self.validation_skipped,
+                                   protocol=self.validation_protocol, split="validation")
 
 
 def parse_actions(spec, dataset):
@@ -211,7 +221,8 @@ def _test_windows(windows, stats, starts, subs, mask_from_window):
 
 
 def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=None,
-                 cache_dir=None, load_train=True, synthetic_seed=0, validation=None):
+                 cache_dir=None, load_train=True, synthetic_seed=0, validation=None,
+                 validation_protocol=None):
     """Load a dataset: training sequences, statistics and test windows.
 
     Args:
@@ -229,8 +240,10 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
       validation: hold part of the training files out for model selection
         (``parse_validation``: a subject such as ``"S11"`` for H3.6M, a trial
         such as ``5`` for CMU). Those files are not training sequences and do
-        not enter computed statistics; their windows, drawn with ``protocol``,
-        are ``.validation`` (score them with ``.validation_split()``).
+        not enter computed statistics; their windows are ``.validation``
+        (score them with ``.validation_split()``).
+      validation_protocol: the protocol of the validation windows (default:
+        ``protocol``); ``"256"`` gives a steadier model selection than 8 windows.
 
     Raises:
       DataError: no expected file at the path, or a malformed file.
@@ -240,6 +253,8 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
     if name not in DATASETS:
         raise ValueError(f"unknown dataset {name!r}; expected one of {', '.join(DATASETS)}")
     num_windows(protocol)  # validate early
+    validation_protocol = validation_protocol or protocol
+    num_windows(validation_protocol)
     actions = parse_actions(actions, name) if isinstance(actions, (str, type(None))) else tuple(actions)
     holdout = parse_validation(validation, name)
     if name == "synthetic":
@@ -318,14 +333,15 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                                   protocol, stats, "test"), test, skipped)
             if holdout is not None:
                 _keep(a, _cmu_windows(validation_raw.get((a, holdout)),
-                                      f"{top}/{cmu.train_relpath(a, holdout)}", protocol, stats,
-                                      "validation"), validation_windows, validation_skipped)
+                                      f"{top}/{cmu.train_relpath(a, holdout)}",
+                                      validation_protocol, stats, "validation"),
+                      validation_windows, validation_skipped)
             continue
         _keep(a, _h36m_windows(test_raw, h36m.TEST_SUBJECT, a, top, protocol, stats, "test"),
               test, skipped)
         if holdout is not None:
-            _keep(a, _h36m_windows(validation_raw, holdout, a, top, protocol, stats,
-                                   "validation"), validation_windows, validation_skipped)
+            _keep(a, _h36m_windows(validation_raw, holdout, a, top, validation_protocol,
+                                   stats, "validation"), validation_windows, validation_skipped)
     holdout_name = None
     if holdout is not None:
         holdout_name = f"trial {holdout}" if name == "cmu" else f"S{holdout}"
@@ -336,7 +352,8 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                          missing_files=missing, validation_holdout=holdout_name,
                          validation=validation_windows, validation_skipped=validation_skipped,
                          validation_names=[f"{top}/{rel}" for key, rel in validation_paths
-                                           if key in validation_raw])
+                                           if key in validation_raw],
+                         validation_protocol=validation_protocol if holdout is not None else None)
 
 
 def dataset_family(name):

@@ -89,7 +89,9 @@ def evaluate(predictor, dataset, model_name="model", actions=None, batch_size=25
       The result dict of the JSON format in the README: dataset, protocol,
       model, horizons_ms, per-action mean/stderr/mpjpe_mm (lists aligned with
       horizons_ms, plus the full 25-frame curves), the average over the scored
-      actions, the skipped actions with reasons, and the missing files.
+      actions, the skipped actions with reasons, and the missing files; for a
+      dataset's ``validation_split()``, also ``"split": "validation"`` and
+      ``"holdout"`` (what was held out, e.g. ``"S11"``).
     """
     stats = dataset.stats
     names = list(dataset.test) if actions is None else [a for a in actions if a in dataset.test]
@@ -138,6 +140,9 @@ def evaluate(predictor, dataset, model_name="model", actions=None, batch_size=25
         "skipped": dict(dataset.skipped),
         "missing_files": list(dataset.missing_files),
     }
+    if getattr(dataset, "split", "test") != "test":  # a held-out training split
+        result["split"] = dataset.split
+        result["holdout"] = dataset.validation_holdout
     if return_predictions:
         return result, preds
     return result

@@ -69,6 +69,8 @@ def comparison_tables(result, baselines=None):
     horizons = result["horizons_ms"]
     tables = []
     names = list(result["actions"]) + (["average"] if result["average"] else [])
+    # The paper scored the test subject / files; a held-out training split is not comparable.
+    paper = not _is_validation(result)
     for action in names:
         entry = result["actions"].get(action) or result["average"]
         rows = [(result["model"], entry["mean"], entry.get("stderr"))]
@@ -77,16 +79,19 @@ def comparison_tables(result, baselines=None):
             if be:
                 rows.append((bname, be["mean"], be.get("stderr")))
         notes = []
-        for model, (values, srcs) in published_rows(result["dataset"], action, horizons).items():
+        published = published_rows(result["dataset"], action, horizons) if paper else {}
+        for model, (values, srcs) in published.items():
             rows.append((f"{model} (paper, {', '.join(srcs)})", values, None))
         if entry.get("mpjpe_mm"):
             notes.append("MPJPE (mm), " + result["model"] + ": " + ", ".join(
                 f"{ms}ms {v:.1f}" for ms, v in zip(horizons, entry["mpjpe_mm"])))
         if action == "average":
             scored = result["average"].get("actions", [])
-            notes.append(f"average over the {len(scored)} scored actions ({', '.join(scored)}); "
-                         "the paper's averages cover all actions of the dataset")
-            fewer = set(scored) < set(parse_actions("all", dataset_family(result["dataset"])))
+            notes.append(f"average over the {len(scored)} scored actions ({', '.join(scored)})"
+                         + ("; the paper's averages cover all actions of the dataset" if paper
+                            else ""))
+            fewer = paper and set(scored) < set(parse_actions("all",
+                                                             dataset_family(result["dataset"])))
             same_actions = published_average(result["dataset"], scored, horizons) if fewer else {}
             for model, (values, srcs) in same_actions.items():
                 rows.append((f"{model} (paper, mean of its {', '.join(srcs)} rows of the "
@@ -119,6 +124,8 @@ def paper_gaps(result, model="CHA"):
     """
     horizons = result["horizons_ms"]
     cells, met, missed = 0, 0, []
+    if _is_validation(result):  # the paper's rows are test-set errors
+        return {"model": model, "cells": 0, "met": 0, "missed": []}
     for action, entry in result["actions"].items():
         row = published_rows(result["dataset"], action, horizons).get(model)
         if row is None:
@@ -151,6 +158,17 @@ def _gap_summary(gaps, protocol):
     return text
 
 
+def _is_validation(result):
+    return result.get("split", "test") != "test"
+
+
+def _split_label(result):
+    """', validation split (S11 held out of training)' for a held-out split's result."""
+    if not _is_validation(result):
+        return ""
+    return f", {result['split']} split ({result.get('holdout')} held out of training)"
+
+
 def _best(rows, j):
     vals = [r[1][j] for r in rows if r[1][j] is not None and not math.isnan(r[1][j])]
     return min(vals) if vals else None
@@ -167,9 +185,13 @@ def _cell(v, se, best, bold):
 
 def render_markdown(result, baselines=None, title=None):
     """The comparison as markdown; the best (lowest, to 2 decimals) per column in bold."""
-    lines = [f"# {title or result['model']}: {result['dataset']}, protocol {result['protocol']}",
+    lines = [f"# {title or result['model']}: {result['dataset']}, protocol {result['protocol']}"
+             f"{_split_label(result)}",
              "", "Euler-angle error (mean ± standard error over windows); lowest per column "
              "in **bold**; n/a: the paper has no value.", ""]
+    if _is_validation(result):
+        lines += ["Scored on the windows of a split held out of training, not on the test "
+                  "set: the paper's rows (test-set errors) are left out.", ""]
     for action, horizons, rows, notes in comparison_tables(result, baselines):
         lines += [f"## {action}", "", "| model | " + " | ".join(f"{ms} ms" for ms in horizons) + " |",
                   "|---" * (len(horizons) + 1) + "|"]
@@ -203,6 +225,9 @@ def render_markdown(result, baselines=None, title=None):
 def render_terminal(result, baselines=None):
     """Plain-text tables for the terminal; the best per column is starred."""
     out = []
+    if _is_validation(result):
+        out.append(f"{result['dataset']}, protocol {result['protocol']}{_split_label(result)}: "
+                   "not the test set, so without the paper's rows")
     for action, horizons, rows, notes in comparison_tables(result, baselines):
         width = max(len(r[0]) for r in rows) + 2
         out.append(f"\n{action}")

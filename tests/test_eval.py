@@ -177,6 +177,14 @@ def test_paper_gaps_count_the_cells_met_and_scale_the_misses():
     assert "0.20 to 0.50 standard errors" in render_terminal(result)
     assert "8-window protocol" not in md
     assert "from the 256 one" in render_markdown(dict(result, protocol="256"))
+    # A held-out training split is not the paper's test set: no paper rows at all.
+    held_out = dict(result, split="validation", holdout="S11")
+    assert paper_gaps(held_out)["cells"] == 0
+    md = render_markdown(held_out)
+    assert "(paper" not in md and "against the paper" not in md
+    assert "validation split (S11 held out of training)" in md
+    assert "(paper" not in render_terminal(held_out)
+    assert "(paper" in render_markdown(result)
     # No paper rows (synthetic data): no section.
     synthetic = dict(result, dataset="synthetic")
     assert paper_gaps(synthetic)["cells"] == 0

@@ -120,12 +120,15 @@ def test_real_cmu_has_70_dims(cmu_zip):
 
 @pytest.mark.realdata
 def test_real_validation_splits(h36m_zip, cmu_zip):
-    h36m = data_utils.load_dataset("h36m", h36m_zip, validation="S11")
+    h36m = data_utils.load_dataset("h36m", h36m_zip, validation="S11", validation_protocol="256")
     assert sorted(h36m.validation_skipped) == ["sittingdown"]
+    assert {w.observed.shape[0] for w in h36m.validation.values()} == {256}
+    assert {w.observed.shape[0] for w in h36m.test.values()} == {8}
     assert "S11/sittingdown_1.txt" in h36m.validation_skipped["sittingdown"]
     assert len(h36m.validation) == 14 and len(h36m.test) == 11
     assert not [n for n in h36m.train_names if "/S11/" in n]
-    cmu = data_utils.load_dataset("cmu", cmu_zip, validation="5")
+    cmu = data_utils.load_dataset("cmu", cmu_zip, validation="5", validation_protocol="256")
+    assert {w.observed.shape[0] for w in cmu.validation.values()} == {256}
     # Trial 5 is absent for these two in this partial copy (washwindow has no training file).
     assert sorted(cmu.validation_skipped) == ["directing_traffic", "washwindow"]
     assert not [n for n in cmu.train_names if n.endswith("_5.txt")]
@@ -152,6 +155,20 @@ def test_validation_subject_is_held_out_of_training_and_statistics(tmp_path):
     assert len(ds.train_sequences) == 5 * 2 * 2
     assert sorted(ds.validation_names) == sorted(
         f"h3.6m/dataset/S11/{a}_{i}.txt" for a in ("walking", "eating") for i in (1, 2))
+    # The held-out split can have its own draw: 256 windows beside 8 test windows.
+    wide = data_utils.load_dataset("h36m", top, actions="walking,eating", cache_dir="",
+                                   validation="S11", validation_protocol="256")
+    assert wide.protocol == "srnn8" and wide.test["walking"].observed.shape[0] == 8
+    assert wide.validation_protocol == "256" and wide.validation["walking"].observed.shape[0] == 256
+    np.testing.assert_array_equal(wide.test["walking"].observed, ds.test["walking"].observed)
+    np.testing.assert_array_equal(wide.stats.mean, ds.stats.mean)
+    wide_result = data_utils.evaluate(data_utils.zero_velocity_predictor,
+                                      wide.validation_split(), with_mpjpe=False)
+    assert wide_result["protocol"] == "256"
+    assert wide_result["actions"]["walking"]["num_windows"] == 256
+    with pytest.raises(ValueError, match="unknown protocol '64'"):
+        data_utils.load_dataset("h36m", top, actions="walking", cache_dir="", validation="S11",
+                                validation_protocol="64")
     # The same as a download without S11 at all: statistics and test windows.
     import shutil
     shutil.rmtree(os.path.join(top, "dataset", "S11"))
@@ -166,11 +183,17 @@ def test_validation_subject_is_held_out_of_training_and_statistics(tmp_path):
     assert not np.allclose(v.observed, ds.test["walking"].observed)
     split = ds.validation_split()
     assert split.test is ds.validation and split.stats is ds.stats
+    assert split.split == "validation" and split.protocol == ds.validation_protocol == "srnn8"
+    assert split.validation_split() is split
     result = data_utils.evaluate(data_utils.zero_velocity_predictor, split, with_mpjpe=False)
     assert set(result["actions"]) == {"walking", "eating"}
+    assert result["split"] == "validation" and result["holdout"] == "S11"
+    assert "split" not in data_utils.evaluate(data_utils.zero_velocity_predictor, ds,
+                                              with_mpjpe=False)
     plain = data_utils.load_dataset("h36m", str(tmp_path / "d" / "h3.6m"), actions="walking",
                                     cache_dir="")
     assert plain.validation_holdout is None and plain.validation == {}
+    assert plain.validation_protocol is None and plain.split == "test"
     with pytest.raises(ValueError, match="no validation split"):
         plain.validation_split()
     # S11 is gone now: asking for it is an error that names what was looked for.

@@ -20,7 +20,7 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
             "plots"} <= names
     record = json.load(open(os.path.join(out, "run.json")))
     assert record["iterations"] == record["iterations_this_run"] == 6
-    assert record["published_from"].endswith("pretrained")
+    assert record["published_from"] == f"{os.path.abspath(pre)} (outside the project)"
     assert "float16" in record["model"] and len(record["average_srnn8"]) == 8
     assert record["init_from"] is None and record["command"].startswith("train.py")
     assert record["eval_precision"] == "float32"  # the run's own

@@ -180,6 +180,8 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     (["--lr_decay_steps=-1"], "--lr_decay_steps=-1 must be >= 0"),
     (["--validation=S5"], "--validation='S5': for synthetic, one of the training subjects"),
     (["--validation=S11", "--eval_every=0"], "--validation=S11 needs periodic evaluations"),
+    (["--validation_protocol=256"], "--validation_protocol=256 needs --validation"),
+    (["--validation=S11", "--validation_protocol=64"], "validation_protocol"),
 ])
 def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
     d = str(tmp_path / "run")
@@ -407,13 +409,20 @@ def test_validation_split_is_scored_and_selects_a_step(tmp_path, tiny_run):
     --checkpoint=best_validation picks the evaluated step of lowest error."""
     d = str(tmp_path / "run")
     out = run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=6", "--lr=3e-3",
-                                            "--eval_every=2", "--validation=S11"]).stdout
-    assert "validation: S11 held out of training" in out
-    assert out.count("validation (S11) average") == 3
+                                            "--eval_every=2", "--validation=S11",
+                                            "--validation_protocol=256"]).stdout
+    assert "validation: S11 held out of training, 256 windows" in out
+    assert out.count("validation (S11, 256) average") == 3
     history = [json.loads(line) for line in open(os.path.join(d, "eval_history.jsonl"))]
     assert [h["step"] for h in history] == [2, 4, 6]
     assert all(h["validation"]["holdout"] == "S11" and len(h["validation"]["average"]["mean"]) == 8
                for h in history)
+    # 256 validation windows per action beside the paper's 8 test windows.
+    assert all(h["protocol"] == "srnn8" and h["validation"]["protocol"] == "256"
+               and h["validation"]["split"] == "validation" for h in history)
+    assert {a: v["num_windows"] for a, v in history[0]["validation"]["actions"].items()} == {
+        a: 256 for a in history[0]["actions"]}
+    assert {v["num_windows"] for v in history[0]["actions"].values()} == {8}
     # Validation and test windows are different data: their errors differ.
     assert not np.allclose(history[0]["validation"]["average"]["mean"],
                            history[0]["average"]["mean"])
@@ -431,17 +440,39 @@ def test_validation_split_is_scored_and_selects_a_step(tmp_path, tiny_run):
     np.testing.assert_allclose(json.load(open(picked))["average"]["mean"],
                                history[[h["step"] for h in history].index(best)]["average"]["mean"],
                                atol=1e-6)
+    # eval.py scores the split itself: the same numbers as the history's entry.
+    picked_validation = str(tmp_path / "best_validation.json")
+    md = str(tmp_path / "best_validation.md")
+    out = run_script(["eval.py", f"--model_dir={d}", "--checkpoint=best_validation",
+                      "--validation=S11", "--protocol=256", f"--output_json={picked_validation}",
+                      f"--output_md={md}", f"--plot_dir={tmp_path / 'plots'}"])
+    # Its plots are named as the split's, beside (not over) the test set's.
+    assert {"synthetic_validation_error_vs_horizon_256.png", "synthetic_validation_walking_w0.png",
+            "synthetic_validation_walking_w0.gif"} <= set(os.listdir(tmp_path / "plots"))
+    scored = json.load(open(picked_validation))
+    assert scored["split"] == "validation" and scored["holdout"] == "S11"
+    np.testing.assert_allclose(
+        scored["average"]["mean"],
+        history[[h["step"] for h in history].index(best)]["validation"]["average"]["mean"],
+        atol=1e-6)
+    assert "not the test set" in out.stdout and "weights were trained on" not in out.stderr
+    assert "validation split (S11 held out of training)" in open(md).read()
     published = str(tmp_path / "published")
     run_script(["tools/publish_run.py", f"--model_dir={d}", f"--output_dir={published}",
                 "--checkpoint=best_validation"])
     record = json.load(open(os.path.join(published, "run.json")))
     assert record["checkpoint_selection"]["step"] == best == record["iterations_this_run"]
     assert record["checkpoint_selection"]["holdout"] == "S11"
+    assert record["checkpoint_selection"]["protocol"] == "256"
     assert record["checkpoint"].endswith(f"ckpt-{best}")
     # Another holdout is another training set: resuming with it is refused.
     proc = run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=8", "--lr=3e-3",
                                              "--eval_every=2", "--validation=S9"], check=False)
     assert proc.returncode != 0 and "--validation=S11 there, S9 now" in proc.stderr
+    # So is another validation draw, whose errors would not compare with these.
+    proc = run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=8", "--lr=3e-3",
+                                             "--eval_every=2", "--validation=S11"], check=False)
+    assert proc.returncode != 0 and "--validation_protocol=256 there, srnn8 now" in proc.stderr
     # A run without a validation split has nothing to select.
     plain = str(tmp_path / "plain")
     run_script(["train.py"] + TINY + [f"--model_dir={plain}", "--iterations=2", "--eval_every=2"])
@@ -455,6 +486,34 @@ def test_validation_split_is_scored_and_selects_a_step(tmp_path, tiny_run):
                                              f"--init_from={tiny_run}"])
     assert "were trained on 6 file(s) this run holds out" in warm.stderr
     assert "h3.6m/dataset/S11/" in warm.stderr
+    # eval.py --validation names weights that trained on the held-out files,
+    # also through a warm start (the run above trained on S11 itself).
+    for model_dir in (tiny_run, str(tmp_path / "warm")):
+        seen = run_script(["eval.py", f"--model_dir={model_dir}", "--validation=S11"])
+        assert "weights were trained on 6 of the held-out files" in seen.stderr, model_dir
+    bad = run_script(["eval.py", f"--model_dir={d}", "--validation=S5"], check=False)
+    assert bad.returncode != 0 and "S5 is the test subject" in bad.stderr
+    assert "Traceback" not in bad.stderr
+
+
+def test_training_files_follow_warm_starts(tmp_path):
+    """What a run's weights saw: its own files and those of the runs it was
+    warm-started from, through a chain that may loop back on itself."""
+    from cha_tf import run_config
+
+    def run(name, files, source=None):
+        folder = tmp_path / name
+        config = {"train_files": files, "init_from": {"path": str(tmp_path / source)}
+                  if source else None}
+        run_config.write_json_atomic(str(folder / "config.json"), config)
+        return config
+
+    run("a", ["S1/x.txt", "S11/y.txt"], source="a")  # a pretrained folder names itself
+    b = run("b", ["S1/x.txt", "S6/z.txt"], source="a")
+    assert run_config.training_files(b) == (["S1/x.txt", "S6/z.txt", "S11/y.txt"], True)
+    c = run("c", ["S7/w.txt"], source="gone")
+    assert run_config.training_files(c) == (["S7/w.txt"], False)
+    assert run_config.training_files({"train_files": ["S8/v.txt"]}) == (["S8/v.txt"], True)
 
 
 def test_best_validation_step_reads_the_history(tmp_path):
@@ -482,6 +541,24 @@ def test_best_validation_step_reads_the_history(tmp_path):
     assert run_config.best_validation_step(str(tmp_path))[0] == 4
     path.write_text(line(6, [0.1, 0.1]) + path.read_text())
     assert run_config.best_validation_step(str(tmp_path))[:2] == (6, "S11")
-    path.write_text(path.read_text() + "{not json\n")
-    with pytest.raises(ValueError, match="eval_history.jsonl, line 8: not JSON"):
+    # Errors of different draws or held-out splits are not compared.
+    kept = path.read_text()
+    mixed = {"step": 10, "average": {"mean": [1.0]},
+             "validation": {"holdout": "S11", "protocol": "256", "average": {"mean": [0.01]}}}
+    path.write_text(kept + json.dumps(mixed) + "\n")
+    with pytest.raises(ValueError, match=r"mixes window protocols \(None: steps 2-6; 256: "
+                                         r"steps 10-10\)"):
         run_config.best_validation_step(str(tmp_path))
+    mixed["validation"].update(holdout="S9", protocol=None)
+    path.write_text(kept + json.dumps(mixed) + "\n")
+    with pytest.raises(ValueError, match="mixes held-out splits"):
+        run_config.best_validation_step(str(tmp_path))
+    path.write_text(kept)
+    # A line cut short by a crash is skipped with a warning naming it, and the
+    # next record appended after it stays readable.
+    path.write_text(path.read_text() + '{"step": 12, "validation": {"aver')
+    run_config.append_jsonl(str(path), {"step": 14, "validation": {
+        "holdout": "S11", "average": {"mean": [0.05, 0.05]}}})
+    with pytest.warns(UserWarning, match="eval_history.jsonl, line 8: not JSON"):
+        assert run_config.best_validation_step(str(tmp_path))[:2] == (14, "S11")
+    assert path.read_text().count("\n") == 9

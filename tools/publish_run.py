@@ -61,11 +61,12 @@ _PRECISION = flags.DEFINE_enum(
 _PAUSE_S = 600
 
 
-def _read_jsonl(path):
-    if not os.path.isfile(path):
-        return []
-    with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+def _project_path(path):
+    """``path`` relative to the project, or absolute (and said to be) when outside it."""
+    relative = os.path.relpath(path, ROOT)
+    if relative == os.pardir or relative.startswith(os.pardir + os.sep):
+        return f"{os.path.abspath(path)} (outside the project)"
+    return relative
 
 
 def _run(args):
@@ -90,8 +91,8 @@ def _shifted(run_dir):
     steps counted on from the iterations behind its warm start
     (``run_config.iterations_before``: a run's ``ckpt-N`` or a pretrained
     folder), so a continuation lines up with the run it continues."""
-    metrics = _read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
-    history = _read_jsonl(os.path.join(run_dir, "eval_history.jsonl"))
+    metrics = run_config.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
+    history = run_config.read_jsonl(os.path.join(run_dir, "eval_history.jsonl"))
     label = os.path.basename(os.path.normpath(run_dir))
     offset = run_config.iterations_before(_run_record(run_dir))
     if offset:
@@ -152,11 +153,13 @@ def main(argv):
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     selection = None
     try:
+        config = run_config.read_run_config(model_dir)
         checkpoint_spec = _CHECKPOINT.value
         if (checkpoint_spec or "").strip() == run_config.BEST_VALIDATION:
             best, holdout, score = run_config.best_validation_step(model_dir)
             checkpoint_spec = str(best)
             selection = {"rule": run_config.BEST_VALIDATION, "step": best, "holdout": holdout,
+                         "protocol": run_config.validation_protocol(config["flags"]),
                          "validation_mean_error": score}
             print(f"--checkpoint={_CHECKPOINT.value}: step {best} (mean validation error "
                   f"{score:.4f}, {holdout} held out)", flush=True)
@@ -210,8 +213,7 @@ def main(argv):
             if os.path.isfile(os.path.join(model_dir, name)):
                 shutil.copy(os.path.join(model_dir, name), os.path.join(tmp, name))
 
-        config = json.load(open(os.path.join(model_dir, "config.json")))
-        metrics = [m for m in _read_jsonl(os.path.join(model_dir, "metrics.jsonl"))
+        metrics = [m for m in run_config.read_jsonl(os.path.join(model_dir, "metrics.jsonl"))
                    if m["step"] <= int(step)]
         result = json.load(open(os.path.join(tmp, "eval_srnn8.json")))
         zero_velocity = result["baselines"]["zero_velocity"]["average"]["mean"]
@@ -230,7 +232,7 @@ def main(argv):
             "compute_seconds_note": f"this run's steps: sum of the gaps between logged steps "
                                     f"under {_PAUSE_S} s (pauses between sessions left out)",
             "published_from": (f"the float32 mean of {len(averaged)} checkpoints (scratch folder)"
-                               if scratch else os.path.relpath(source, ROOT)),
+                               if scratch else _project_path(source)),
             "model": result["model"],
             # Without --precision the pretrained folder keeps the run's.
             "eval_precision": _PRECISION.value or config["model"].get("precision", "float32"),
