@@ -11,7 +11,12 @@ __all__ = ["keras_predictor", "saved_model_predictor"]
 
 
 def keras_predictor(model, jit_compile=False):
-    """A compiled inference function of a CHA model (dropout off)."""
+    """A compiled inference function of a CHA model (dropout off).
+
+    It reads the model's variables when called, so one predictor follows a
+    model that trains on; its ``tf.function`` is ``predict.function``
+    (traced at most once per input shape).
+    """
     @tf.function(reduce_retracing=True, jit_compile=jit_compile)
     def run(x):
         return model(x, training=False)
@@ -19,6 +24,7 @@ def keras_predictor(model, jit_compile=False):
     def predict(observed):
         return run(tf.convert_to_tensor(np.asarray(observed, np.float32))).numpy()
 
+    predict.function = run
     return predict
 
 

@@ -224,6 +224,7 @@ class Trainer:
                  log_every=10, evaluate_fn=None, strategy=None, max_to_keep=5,
                  jit_compile=False, log=None, init_weights=None, keep_evaluated=True):
         self.sampler = sampler
+        self._predictor = None
         self.keep_evaluated = bool(keep_evaluated)
         self.init_weights = init_weights
         self.model_dir = model_dir
@@ -367,10 +368,19 @@ class Trainer:
             weights_only.save_counter.assign(1)
             weights_only.write(prefix)
 
+    def predictor(self):
+        """The model's inference function (dropout off), made once and reused by
+        every evaluation: it reads the model's variables, so it follows the
+        training, and it is traced once per input shape for the run instead of
+        once per evaluation (``benchmarks/evaluation.py``)."""
+        if self._predictor is None:
+            self._predictor = keras_predictor(self.model)
+        return self._predictor
+
     def evaluate(self, step, writer):
         if not self.evaluate_fn:
             return None
-        result = self.evaluate_fn(keras_predictor(self.model))
+        result = self.evaluate_fn(self.predictor())
         result["step"] = int(step)
         if self.is_chief:
             append_jsonl(os.path.join(self.model_dir, HISTORY_FILE), result)

@@ -562,3 +562,38 @@ def test_best_validation_step_reads_the_history(tmp_path):
     with pytest.warns(UserWarning, match="eval_history.jsonl, line 8: not JSON"):
         assert run_config.best_validation_step(str(tmp_path))[:2] == (14, "S11")
     assert path.read_text().count("\n") == 9
+
+
+def test_evaluations_reuse_one_traced_predictor_that_follows_training(tmp_path, synthetic_dataset):
+    """Every periodic evaluation scores with the trainer's one predictor: traced once
+    per input shape for the run (not once per evaluation), and reading the weights
+    as they train (each evaluation scores the current step)."""
+    import data_utils
+    from cha_tf.model import CHA
+    from cha_tf.training import Trainer
+    from data_utils.windows import TrainWindowSampler
+    ds = synthetic_dataset
+    predictors = []
+
+    def evaluate_fn(predictor):
+        predictors.append(predictor)
+        return data_utils.evaluate(predictor, ds, with_mpjpe=False)
+
+    trainer = Trainer(
+        lambda: CHA(skeleton="synthetic", used_dims=ds.stats.used_dims.tolist(),
+                    filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
+        TrainWindowSampler(ds.train_sequences, seed=0), str(tmp_path / "run"),
+        learning_rate=1e-2, batch_size=8, iterations=6, checkpoint_every=0, eval_every=2,
+        evaluate_fn=evaluate_fn, log=lambda msg: None, keep_evaluated=False)
+    trainer.run()
+    history = [json.loads(line) for line in open(tmp_path / "run" / "eval_history.jsonl")]
+    assert [h["step"] for h in history] == [2, 4, 6]
+    assert len(predictors) == 3 and all(p is predictors[0] for p in predictors)
+    # One shape (8 windows per action): traced once for the three evaluations.
+    assert predictors[0].function.experimental_get_tracing_count() == 1
+    means = [h["average"]["mean"] for h in history]
+    assert not np.allclose(means[0], means[1]) and not np.allclose(means[1], means[2])
+    # The last evaluation is that of the final weights, as a fresh predictor scores them.
+    from cha_tf.predictors import keras_predictor
+    fresh = data_utils.evaluate(keras_predictor(trainer.model), ds, with_mpjpe=False)
+    np.testing.assert_allclose(fresh["average"]["mean"], means[-1], rtol=1e-6)

@@ -1,0 +1,185 @@
+"""How fast a training run's periodic evaluation is, three ways.
+
+  python benchmarks/evaluation.py --dataset=h36m --data_dir=h3.6m.zip
+      [--model_dir=pretrained/h36m] [--validation=S11 --validation_protocol=256]
+      [--evaluations=3] [--output_json=PATH]
+
+Scores the test windows (and a held-out split's, with ``--validation``) as
+``train.py``'s periodic evaluation does, ``--evaluations`` times with each
+predictor, interleaved (one evaluation of each per round, so a shared
+machine's drift falls on all three alike):
+
+- ``traced_per_evaluation``: a new ``keras_predictor`` for every evaluation,
+  as the trainer did before it kept one: each evaluation traces the graph again;
+- ``reused``: one predictor for the run (``Trainer.predictor()``, what
+  ``train.py`` does);
+- ``reused_xla``: the same, XLA-compiled (not used by ``train.py``: slower
+  under its thread settings on 2 cores, and its predictions differ from the
+  plain graph's by up to ~2e-5).
+
+Prints each evaluation's seconds, how many times the graph was traced, the first (tracing or compiling included)
+and the median of the rest, and how far each predictor's errors and
+normalised predictions (the model's outputs) are from the plain graph's. Without ``--model_dir`` the model is
+a full-size CHA with fresh weights (the time does not depend on them).
+"""
+
+import json
+import os
+import sys
+import time
+
+from absl import app, flags
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+_DATASET = flags.DEFINE_enum("dataset", "synthetic", ["h36m", "cmu", "synthetic"],
+                             "Dataset whose windows are scored.")
+_DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder.")
+_MODEL_DIR = flags.DEFINE_string(
+    "model_dir", None, "A train.py run or pretrained folder (its weights and statistics); "
+    "default: a full-size CHA with fresh weights and the dataset's statistics.")
+_ACTIONS = flags.DEFINE_string("actions", "all", "Actions to score (comma list or 'all').")
+_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"], "Test windows.")
+_VALIDATION = flags.DEFINE_string("validation", None,
+                                  "Also score a held-out split, as train.py --validation.")
+_VALIDATION_PROTOCOL = flags.DEFINE_enum("validation_protocol", None, ["srnn8", "256"],
+                                         "The held-out split's windows (default --protocol).")
+_EVALUATIONS = flags.DEFINE_integer("evaluations", 3, "Evaluations timed per predictor.",
+                                    lower_bound=2)
+_OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.")
+
+SETTINGS = ("traced_per_evaluation", "reused", "reused_xla")
+
+
+def make_predictors(model):
+    """``{setting: () -> predictor}``: what each evaluation of a setting scores with."""
+    from cha_tf.predictors import keras_predictor
+    reused, reused_xla = keras_predictor(model), keras_predictor(model, jit_compile=True)
+    return {"traced_per_evaluation": lambda: keras_predictor(model),
+            "reused": lambda: reused,
+            "reused_xla": lambda: reused_xla}
+
+
+def periodic_evaluation(predictor, dataset):
+    """``train.py``'s periodic evaluation: the test windows and, with a
+    held-out split, its windows. Returns ``(result, outputs)``: the result
+    dict and the predictor's normalised outputs, call by call."""
+    import data_utils
+    outputs = []
+
+    def recorded(observed):
+        outputs.append(predictor(observed))
+        return outputs[-1]
+
+    result = data_utils.evaluate(recorded, dataset, model_name="CHA", with_mpjpe=False)
+    if dataset.validation_holdout:
+        result["validation"] = data_utils.evaluate(recorded, dataset.validation_split(),
+                                                   model_name="CHA", with_mpjpe=False)
+    return result, outputs
+
+
+def _means(result):
+    out = {f"test/{a}": e["mean"] for a, e in result["actions"].items()}
+    for a, e in (result.get("validation") or {}).get("actions", {}).items():
+        out[f"validation/{a}"] = e["mean"]
+    return out
+
+
+def time_settings(make, dataset, evaluations, log=print):
+    """Evaluate with every setting ``evaluations`` times, interleaved by round."""
+    import numpy as np
+    seconds = {name: [] for name in make}
+    first, used = {}, {name: [] for name in make}
+    for round_ in range(evaluations):
+        for name, predictor_for in make.items():
+            predictor = predictor_for()
+            if all(predictor is not p for p in used[name]):
+                used[name].append(predictor)
+            t = time.perf_counter()
+            result, preds = periodic_evaluation(predictor, dataset)
+            seconds[name].append(time.perf_counter() - t)
+            log(f"round {round_ + 1}/{evaluations}: {name} {seconds[name][-1]:.1f} s")
+            first.setdefault(name, (result, preds))
+    reference_result, reference_preds = first["reused"]
+    out = {}
+    for name, ts in seconds.items():
+        result, preds = first[name]
+        out[name] = {
+            "seconds": ts, "first_s": ts[0], "median_later_s": float(np.median(ts[1:])),
+            "total_s": float(sum(ts)),
+            "traces": sum(p.function.experimental_get_tracing_count() for p in used[name]),
+            "max_abs_error_diff": max(float(np.max(np.abs(np.subtract(v, _means(
+                reference_result)[k])))) for k, v in _means(result).items()),
+            "max_abs_prediction_diff": max(float(np.max(np.abs(p - q)))
+                                           for p, q in zip(preds, reference_preds)),
+        }
+    base = out["traced_per_evaluation"]
+    for name in out:
+        out[name]["speedup_later"] = base["median_later_s"] / out[name]["median_later_s"]
+        out[name]["speedup_total"] = base["total_s"] / out[name]["total_s"]
+    return out
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    if _DATASET.value != "synthetic" and not _DATA_DIR.value:
+        raise app.UsageError(f"--data_dir is required for --dataset={_DATASET.value}")
+    if _VALIDATION_PROTOCOL.value and not _VALIDATION.value:
+        raise app.UsageError("--validation_protocol needs --validation")
+    from cha_tf.training import set_threads
+    set_threads()  # as train.py: before any TensorFlow work
+
+    import data_utils
+    from cha_tf import hardware, run_config
+    from cha_tf.model import CHA
+
+    stats = None
+    if _MODEL_DIR.value:
+        try:
+            model, stats_dict, config, path = run_config.load_run(_MODEL_DIR.value)
+        except (FileNotFoundError, ValueError) as e:
+            raise app.UsageError(f"--model_dir={_MODEL_DIR.value}: {e}") from None
+        stats = data_utils.NormStats.from_dict(stats_dict)
+    t = time.perf_counter()
+    dataset = data_utils.load_dataset(
+        _DATASET.value, _DATA_DIR.value, actions=_ACTIONS.value, protocol=_PROTOCOL.value,
+        stats=stats, load_train=stats is None, validation=_VALIDATION.value,
+        validation_protocol=_VALIDATION_PROTOCOL.value)
+    if not _MODEL_DIR.value:
+        model = CHA(skeleton=_DATASET.value, used_dims=dataset.stats.used_dims.tolist())
+        model.build((None, model.observed_frames, model.num_dims))
+        path = "fresh weights, full size"
+    windows = sum(w.observed.shape[0] for w in dataset.test.values())
+    held_out = sum(w.observed.shape[0] for w in dataset.validation.values())
+    print(f"model: {path}; {windows} test windows ({_PROTOCOL.value})"
+          + (f", {held_out} validation windows ({dataset.validation_protocol}, "
+             f"{dataset.validation_holdout})" if dataset.validation_holdout else "")
+          + f"; loaded in {time.perf_counter() - t:.0f} s", flush=True)
+
+    figures = time_settings(make_predictors(model), dataset, _EVALUATIONS.value,
+                            log=lambda m: print(m, flush=True))
+    print(f"\n{'predictor':<24}{'traces':>7}{'first s':>9}{'later s':>9}{'total s':>9}"
+          f"{'x later':>9}{'x total':>9}{'max |d err|':>13}{'max |d pred|':>14}")
+    for name, f in figures.items():
+        print(f"{name:<24}{f['traces']:>7}{f['first_s']:>9.1f}{f['median_later_s']:>9.1f}{f['total_s']:>9.1f}"
+              f"{f['speedup_later']:>9.2f}{f['speedup_total']:>9.2f}"
+              f"{f['max_abs_error_diff']:>13.2e}{f['max_abs_prediction_diff']:>14.2e}")
+    if _OUTPUT_JSON.value:
+        import tensorflow as tf
+        record = {"machine": {"cpus": os.cpu_count(), "cpu_model": hardware.cpu_info()["model"],
+                              "tensorflow": tf.__version__},
+                  "flags": {k: flags.FLAGS[k].value for k in (
+                      "dataset", "model_dir", "actions", "protocol", "validation",
+                      "validation_protocol", "evaluations")},
+                  "model": path, "test_windows": windows, "validation_windows": held_out,
+                  "commit": run_config.git_commit(), "settings": figures}
+        run_config.write_json_atomic(_OUTPUT_JSON.value, record)
+        print(f"wrote {_OUTPUT_JSON.value}")
+    return 0
+
+
+if __name__ == "__main__":
+    app.run(main)
