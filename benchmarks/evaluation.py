@@ -17,13 +17,13 @@ machine's drift falls on all three alike):
   under its thread settings on 2 cores, and its predictions differ from the
   plain graph's by up to ~2e-5).
 
-Prints each evaluation's seconds, how many times the graph was traced, the first (tracing or compiling included)
-and the median of the rest, and how far each predictor's errors and
-normalised predictions (the model's outputs) are from the plain graph's. Without ``--model_dir`` the model is
-a full-size CHA with fresh weights (the time does not depend on them).
+Prints each evaluation's seconds (the first, tracing or compiling included,
+and the median of the rest), how many times each predictor traced its graph,
+and how far its errors and normalised outputs are from the plain graph's.
+Without ``--model_dir`` the model is a full-size CHA with fresh weights (the
+time does not depend on them).
 """
 
-import json
 import os
 import sys
 import time
@@ -49,9 +49,6 @@ _VALIDATION_PROTOCOL = flags.DEFINE_enum("validation_protocol", None, ["srnn8", 
 _EVALUATIONS = flags.DEFINE_integer("evaluations", 3, "Evaluations timed per predictor.",
                                     lower_bound=2)
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.")
-
-SETTINGS = ("traced_per_evaluation", "reused", "reused_xla")
-
 
 def make_predictors(model):
     """``{setting: () -> predictor}``: what each evaluation of a setting scores with."""
@@ -164,7 +161,8 @@ def main(argv):
     print(f"\n{'predictor':<24}{'traces':>7}{'first s':>9}{'later s':>9}{'total s':>9}"
           f"{'x later':>9}{'x total':>9}{'max |d err|':>13}{'max |d pred|':>14}")
     for name, f in figures.items():
-        print(f"{name:<24}{f['traces']:>7}{f['first_s']:>9.1f}{f['median_later_s']:>9.1f}{f['total_s']:>9.1f}"
+        print(f"{name:<24}{f['traces']:>7}{f['first_s']:>9.1f}{f['median_later_s']:>9.1f}"
+              f"{f['total_s']:>9.1f}"
               f"{f['speedup_later']:>9.2f}{f['speedup_total']:>9.2f}"
               f"{f['max_abs_error_diff']:>13.2e}{f['max_abs_prediction_diff']:>14.2e}")
     if _OUTPUT_JSON.value:

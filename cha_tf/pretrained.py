@@ -14,7 +14,6 @@ published results of a pretrained folder are computed from the rounded
 weights, so they reproduce exactly.
 """
 
-import json
 import os
 import shutil
 import tempfile

@@ -20,7 +20,6 @@ import signal
 import time
 
 import keras
-import numpy as np
 import tensorflow as tf
 
 from cha_tf.pretrained import assign_weights

@@ -3,8 +3,6 @@
 Drawn with matplotlib from forward kinematics; no Keras here.
 """
 
-import os
-
 import matplotlib
 
 matplotlib.use("Agg")

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_script
+from conftest import run_script
 
 CLIENT = r"""
 import json, sys
@@ -39,7 +39,6 @@ def test_export_serves_raw_frames_like_the_keras_model(tiny_run, tmp_path):
     assert os.path.isfile(os.path.join(path, "saved_model.pb"))
     assert sorted(os.listdir(base)) == ["1"]  # no temporary leftovers
 
-    import tensorflow as tf
     from cha_tf import run_config
     from cha_tf.predictors import keras_predictor
     model, stats, _, _ = run_config.load_run(tiny_run)

@@ -86,7 +86,7 @@ def test_sigkill_resume_loses_at_most_checkpoint_every(tmp_path):
     killed_at = int(_latest(d).rsplit("-", 1)[1])
     assert killed_at >= 10
     out = run_script(["train.py"] + args).stdout
-    assert f"resumed from" in out and f"at step {killed_at}" in out
+    assert "resumed from" in out and f"at step {killed_at}" in out
     assert "finished: complete at step 40" in out
     first = [l for l in out.splitlines() if l.startswith("step ")][0]
     assert int(first.split()[1].split("/")[0]) == killed_at + 1
