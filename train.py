@@ -292,13 +292,8 @@ def main(argv):
                         l2=_L2.value, distance=_DISTANCE.value)
 
     def evaluate_fn(predictor):
-        result = data_utils.evaluate(predictor, dataset, model_name="CHA (this run)",
-                                     with_mpjpe=False)
-        if dataset.validation_holdout:
-            result["validation"] = data_utils.evaluate(
-                predictor, dataset.validation_split(), model_name="CHA (this run)",
-                with_mpjpe=False)
-        return result
+        return data_utils.evaluate_with_validation(predictor, dataset,
+                                                   model_name="CHA (this run)")
 
     init_weights, init_record = _initial_weights(model_kwargs, model_dir)
     if init_record is None and os.path.isfile(config_path):

@@ -60,9 +60,9 @@ def make_predictors(model):
 
 
 def periodic_evaluation(predictor, dataset):
-    """``train.py``'s periodic evaluation: the test windows and, with a
-    held-out split, its windows. Returns ``(result, outputs)``: the result
-    dict and the predictor's normalised outputs, call by call."""
+    """``train.py``'s periodic evaluation (``data_utils.evaluate_with_validation``).
+    Returns ``(result, outputs)``: the result dict and the predictor's
+    normalised outputs, call by call."""
     import data_utils
     outputs = []
 
@@ -70,11 +70,7 @@ def periodic_evaluation(predictor, dataset):
         outputs.append(predictor(observed))
         return outputs[-1]
 
-    result = data_utils.evaluate(recorded, dataset, model_name="CHA", with_mpjpe=False)
-    if dataset.validation_holdout:
-        result["validation"] = data_utils.evaluate(recorded, dataset.validation_split(),
-                                                   model_name="CHA", with_mpjpe=False)
-    return result, outputs
+    return data_utils.evaluate_with_validation(recorded, dataset, model_name="CHA"), outputs
 
 
 def _means(result):

@@ -20,7 +20,7 @@ from data_utils.kinematics import forward_kinematics
 from data_utils.rotations import expmap_to_euler
 
 __all__ = ["HORIZONS_MS", "HORIZON_FRAMES", "FRAME_MS", "euler_error", "evaluate",
-           "zero_velocity_predictor"]
+           "evaluate_with_validation", "zero_velocity_predictor"]
 
 FRAME_MS = 40
 HORIZONS_MS = (80, 160, 320, 400, 560, 720, 840, 1000)
@@ -145,4 +145,15 @@ def evaluate(predictor, dataset, model_name="model", actions=None, batch_size=25
         result["holdout"] = dataset.validation_holdout
     if return_predictions:
         return result, preds
+    return result
+
+
+def evaluate_with_validation(predictor, dataset, model_name="model", with_mpjpe=False):
+    """A training run's periodic evaluation: ``evaluate`` on the test windows
+    and, when ``dataset`` holds a split out (``load_dataset(validation=...)``),
+    its result on that split under ``"validation"``."""
+    result = evaluate(predictor, dataset, model_name=model_name, with_mpjpe=with_mpjpe)
+    if dataset.validation_holdout:
+        result["validation"] = evaluate(predictor, dataset.validation_split(),
+                                        model_name=model_name, with_mpjpe=with_mpjpe)
     return result

@@ -78,6 +78,23 @@ def test_zero_decoder_scores_exactly_zero_velocity(synthetic_dataset):
         assert a["actions"][action]["mpjpe_mm"] == b["actions"][action]["mpjpe_mm"]
 
 
+def test_evaluate_with_validation_adds_the_held_out_split(synthetic_dataset):
+    """Training's periodic evaluation: the test result, plus the held-out split's
+    result under "validation" only when the dataset has one."""
+    predictor = data_utils.zero_velocity_predictor
+    plain = data_utils.evaluate_with_validation(predictor, synthetic_dataset)
+    assert "validation" not in plain and "mpjpe_mm" not in plain["average"]
+    assert plain["average"]["mean"] == data_utils.evaluate(
+        predictor, synthetic_dataset, with_mpjpe=False)["average"]["mean"]
+    held = data_utils.load_dataset("synthetic", validation="S11", validation_protocol="256")
+    both = data_utils.evaluate_with_validation(predictor, held, model_name="zv")
+    assert both["validation"]["split"] == "validation" and both["validation"]["holdout"] == "S11"
+    assert both["validation"]["protocol"] == "256" and both["protocol"] == "srnn8"
+    assert both["validation"] == data_utils.evaluate(predictor, held.validation_split(),
+                                                     model_name="zv", with_mpjpe=False)
+    assert both["average"]["mean"] != both["validation"]["average"]["mean"]
+
+
 def test_euler_error_by_hand():
     true = np.zeros((1, 2, 9))
     pred = np.zeros((1, 2, 9))

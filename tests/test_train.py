@@ -577,7 +577,7 @@ def test_evaluations_reuse_one_traced_predictor_that_follows_training(tmp_path, 
 
     def evaluate_fn(predictor):
         predictors.append(predictor)
-        return data_utils.evaluate(predictor, ds, with_mpjpe=False)
+        return data_utils.evaluate_with_validation(predictor, ds)
 
     trainer = Trainer(
         lambda: CHA(skeleton="synthetic", used_dims=ds.stats.used_dims.tolist(),
