@@ -87,6 +87,11 @@ _THREADS = flags.DEFINE_integer(
 _INTER_OP_THREADS = flags.DEFINE_integer(
     "inter_op_threads", -1, "Ops run concurrently (-1: automatic: one per core on machines with "
     "at most 4 cores, TensorFlow's default otherwise; 0: TensorFlow's default).")
+_EVAL_SHARDS = flags.DEFINE_integer(
+    "eval_shards", 0, "Split each batch of the periodic evaluation into this many parts "
+    "forecast at once (0: automatic: one per inter-op thread when ops run on one thread each, "
+    "as on machines with at most 4 cores, else 1; see cha_tf.training.evaluation_shards). "
+    "Errors equal one part's up to float rounding.")
 _INIT_FROM = flags.DEFINE_string(
     "init_from", None, "Warm start: a train.py run directory or a pretrained folder whose model "
     "weights (and normalisation statistics) start this run; Adam's state and the step start "
@@ -108,6 +113,7 @@ def _validate():
         errors.append(f"--data_dir is required for --dataset={_DATASET.value}")
     for holder, low in ((_BATCH, 1), (_ITERATIONS, 1), (_CHECKPOINT_EVERY, 0), (_EVAL_EVERY, 0),
                         (_LOG_EVERY, 1), (_NUM_CPU_DEVICES, 0), (_THREADS, 0), (_INTER_OP_THREADS, -1),
+                        (_EVAL_SHARDS, 0),
                         (_SHORT_WINDOW, 1), (_FEATURE_UNITS, 1), (_DECODER_UNITS, 1)):
         if holder.value < low:
             errors.append(f"--{holder.name}={holder.value} must be >= {low}")
@@ -226,8 +232,9 @@ def main(argv):
     from data_utils.windows import TrainWindowSampler
 
     split_cpu_devices(_NUM_CPU_DEVICES.value)
-    from cha_tf.training import set_threads
-    set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload="training")
+    from cha_tf.training import evaluation_shards, set_threads
+    threads = set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload="training")
+    eval_shards = _EVAL_SHARDS.value or evaluation_shards(*threads)
     if not tf.config.list_physical_devices("GPU"):
         from cha_tf.hardware import bf16_warning
         warning = bf16_warning(_PRECISION.value)
@@ -304,7 +311,7 @@ def main(argv):
                       iterations=_ITERATIONS.value, checkpoint_every=_CHECKPOINT_EVERY.value,
                       eval_every=_EVAL_EVERY.value, log_every=_LOG_EVERY.value,
                       evaluate_fn=evaluate_fn, strategy=strategy, jit_compile=_JIT.value,
-                      keep_evaluated=_KEEP_EVALUATED.value)
+                      keep_evaluated=_KEEP_EVALUATED.value, eval_shards=eval_shards)
     if trainer.is_chief:
         os.makedirs(model_dir, exist_ok=True)
         if not os.path.isfile(stats_path):
@@ -342,7 +349,8 @@ def main(argv):
                       "whether they saw the held-out files is unknown", file=sys.stderr,
                       flush=True)
     print(f"model: {trainer.model.count_params():,} parameters; {strategy.num_replicas_in_sync} "
-          f"replica(s); model_dir {model_dir}", flush=True)
+          f"replica(s); threads {threads[0] or 'default'}:{threads[1] or 'default'} (intra:inter-op); "
+          f"evaluation in {eval_shards} shard(s); model_dir {model_dir}", flush=True)
     try:
         summary = trainer.run()
     except TrainingDiverged as e:

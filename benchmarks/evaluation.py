@@ -1,23 +1,27 @@
-"""How fast a training run's periodic evaluation is, three ways.
+"""How fast a training run's periodic evaluation is, four ways.
 
   python benchmarks/evaluation.py --dataset=h36m --data_dir=h3.6m.zip
       [--model_dir=pretrained/h36m] [--validation=S11 --validation_protocol=256]
-      [--evaluations=3] [--output_json=PATH]
+      [--evaluations=3] [--settings=reused,reused_sharded] [--output_json=PATH]
 
 Scores the test windows (and a held-out split's, with ``--validation``) as
 ``train.py``'s periodic evaluation does, ``--evaluations`` times with each
 predictor, interleaved (one evaluation of each per round, so a shared
-machine's drift falls on all three alike):
+machine's drift falls on all alike), under training's thread pools:
 
 - ``traced_per_evaluation``: a new ``keras_predictor`` for every evaluation,
   as the trainer did before it kept one: each evaluation traces the graph again;
 - ``reused``: one predictor for the run (``Trainer.predictor()``, what
-  ``train.py`` does);
+  ``train.py`` did until it sharded);
+- ``reused_sharded``: the same with each batch split into parts forecast at
+  once, ``cha_tf.training.evaluation_shards`` of them (at least 2): what
+  ``train.py`` does with one thread per op, one part per inter-op thread;
 - ``reused_xla``: the same, XLA-compiled (not used by ``train.py``: slower
   under its thread settings on 2 cores, and its predictions differ from the
   plain graph's by up to ~2e-5).
 
-Prints each evaluation's seconds (the first, tracing or compiling included,
+``--settings`` picks some of them (``reused`` always runs: the others are
+compared with it). Prints each evaluation's seconds (the first, tracing or compiling included,
 and the median of the rest), how many times each predictor traced its graph,
 and how far its errors and normalised outputs are from the plain graph's.
 Without ``--model_dir`` the model is a full-size CHA with fresh weights (the
@@ -48,15 +52,31 @@ _VALIDATION_PROTOCOL = flags.DEFINE_enum("validation_protocol", None, ["srnn8", 
                                          "The held-out split's windows (default --protocol).")
 _EVALUATIONS = flags.DEFINE_integer("evaluations", 3, "Evaluations timed per predictor.",
                                     lower_bound=2)
+SETTINGS = ("traced_per_evaluation", "reused", "reused_sharded", "reused_xla")
+_SETTINGS = flags.DEFINE_list("settings", list(SETTINGS),
+                              f"Predictors to time, of {', '.join(SETTINGS)}.")
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.")
 
-def make_predictors(model):
-    """``{setting: () -> predictor}``: what each evaluation of a setting scores with."""
+
+def make_predictors(model, shards=2, settings=SETTINGS):
+    """``{setting: () -> predictor}``: what each evaluation of a setting scores with
+    (``reused`` always; ``shards`` parts for ``reused_sharded``)."""
     from cha_tf.predictors import keras_predictor
-    reused, reused_xla = keras_predictor(model), keras_predictor(model, jit_compile=True)
-    return {"traced_per_evaluation": lambda: keras_predictor(model),
-            "reused": lambda: reused,
-            "reused_xla": lambda: reused_xla}
+    unknown = set(settings) - set(SETTINGS)
+    if unknown:
+        raise ValueError(f"unknown settings {sorted(unknown)}; choose from {', '.join(SETTINGS)}")
+    kept = {"reused": keras_predictor(model)}
+    if "reused_sharded" in settings:
+        kept["reused_sharded"] = keras_predictor(model, shards=shards)
+    if "reused_xla" in settings:
+        kept["reused_xla"] = keras_predictor(model, jit_compile=True)
+    out = {}
+    for name in SETTINGS:
+        if name == "traced_per_evaluation" and name in settings:
+            out[name] = lambda: keras_predictor(model)
+        elif name in kept:
+            out[name] = (lambda p: lambda: p)(kept[name])
+    return out
 
 
 def periodic_evaluation(predictor, dataset):
@@ -108,7 +128,7 @@ def time_settings(make, dataset, evaluations, log=print):
             "max_abs_prediction_diff": max(float(np.max(np.abs(p - q)))
                                            for p, q in zip(preds, reference_preds)),
         }
-    base = out["traced_per_evaluation"]
+    base = out["traced_per_evaluation" if "traced_per_evaluation" in out else "reused"]
     for name in out:
         out[name]["speedup_later"] = base["median_later_s"] / out[name]["median_later_s"]
         out[name]["speedup_total"] = base["total_s"] / out[name]["total_s"]
@@ -122,8 +142,13 @@ def main(argv):
         raise app.UsageError(f"--data_dir is required for --dataset={_DATASET.value}")
     if _VALIDATION_PROTOCOL.value and not _VALIDATION.value:
         raise app.UsageError("--validation_protocol needs --validation")
-    from cha_tf.training import set_threads
-    set_threads()  # as train.py: before any TensorFlow work
+    unknown = sorted(set(_SETTINGS.value) - set(SETTINGS))
+    if unknown:
+        raise app.UsageError(f"--settings: unknown {', '.join(unknown)}; choose from "
+                             f"{', '.join(SETTINGS)}")
+    from cha_tf.training import evaluation_shards, set_threads
+    threads = set_threads()  # as train.py: before any TensorFlow work
+    shards = max(2, evaluation_shards(*threads))
 
     import data_utils
     from cha_tf import hardware, run_config
@@ -152,7 +177,10 @@ def main(argv):
              f"{dataset.validation_holdout})" if dataset.validation_holdout else "")
           + f"; loaded in {time.perf_counter() - t:.0f} s", flush=True)
 
-    figures = time_settings(make_predictors(model), dataset, _EVALUATIONS.value,
+    print(f"threads {threads[0] or 'default'}:{threads[1] or 'default'} (intra:inter-op); "
+          f"reused_sharded splits batches in {shards}", flush=True)
+    figures = time_settings(make_predictors(model, shards, _SETTINGS.value), dataset,
+                            _EVALUATIONS.value,
                             log=lambda m: print(m, flush=True))
     print(f"\n{'predictor':<24}{'traces':>7}{'first s':>9}{'later s':>9}{'total s':>9}"
           f"{'x later':>9}{'x total':>9}{'max |d err|':>13}{'max |d pred|':>14}")
@@ -167,7 +195,9 @@ def main(argv):
                               "tensorflow": tf.__version__},
                   "flags": {k: flags.FLAGS[k].value for k in (
                       "dataset", "model_dir", "actions", "protocol", "validation",
-                      "validation_protocol", "evaluations")},
+                      "validation_protocol", "evaluations", "settings")},
+                  "threads": {"intra_op": threads[0], "inter_op": threads[1]},
+                  "shards": shards,
                   "model": path, "test_windows": windows, "validation_windows": held_out,
                   "commit": run_config.git_commit(), "settings": figures}
         run_config.write_json_atomic(_OUTPUT_JSON.value, record)

@@ -10,21 +10,40 @@ import tensorflow as tf
 __all__ = ["keras_predictor", "saved_model_predictor"]
 
 
-def keras_predictor(model, jit_compile=False):
+def keras_predictor(model, jit_compile=False, shards=1):
     """A compiled inference function of a CHA model (dropout off).
 
     It reads the model's variables when called, so one predictor follows a
     model that trains on; its ``tf.function`` is ``predict.function``
     (traced at most once per input shape).
+
+    ``shards`` > 1 splits each batch into that many near-equal parts, each
+    forecast by its own copy of the model's graph inside the one function. The
+    parts share no op, so TensorFlow's inter-op pool runs them at once: with
+    training's one thread per op (``cha_tf.training.resolve_threads``), a
+    forecast is otherwise a chain of ops that keeps one core busy. Each window
+    is forecast by the same function (row-wise equal to the unsharded batch up
+    to float rounding: products of another row count may sum in another order).
     """
+    shards = int(shards)
+    if shards < 1:
+        raise ValueError(f"shards must be >= 1, got {shards}")
+
     @tf.function(reduce_retracing=True, jit_compile=jit_compile)
     def run(x):
-        return model(x, training=False)
+        if shards == 1:
+            return model(x, training=False)
+        n = tf.shape(x)[0]
+        # Near-equal parts; with fewer windows than shards some parts are empty.
+        sizes = n // shards + tf.cast(tf.range(shards) < n % shards, n.dtype)
+        parts = tf.split(x, sizes, num=shards, axis=0)
+        return tf.concat([model(p, training=False) for p in parts], axis=0)
 
     def predict(observed):
         return run(tf.convert_to_tensor(np.asarray(observed, np.float32))).numpy()
 
     predict.function = run
+    predict.shards = shards
     return predict
 
 

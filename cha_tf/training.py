@@ -26,7 +26,7 @@ from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
 from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl
 
-__all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest",
+__all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest", "evaluation_shards",
            "split_cpu_devices", "set_threads", "resolve_threads", "LR_SCHEDULES",
            "learning_rate_schedule"]
 
@@ -115,6 +115,17 @@ def set_threads(intra_op=0, inter_op=-1, workload="training"):
     if inter_op:
         tf.config.threading.set_inter_op_parallelism_threads(inter_op)
     return intra_op, inter_op
+
+
+def evaluation_shards(intra_op, inter_op):
+    """Batch shards for the periodic evaluation's predictor under the pools ``set_threads`` set.
+
+    With one thread per op (training's automatic setting on small machines) a
+    forecast is a chain of ops on one core; ``keras_predictor(shards=n)`` with
+    one shard per inter-op thread keeps every core busy (1.4-1.9x faster
+    evaluations on 2 cores, ``benchmarks/evaluation.py``). Otherwise 1.
+    """
+    return int(inter_op) if intra_op == 1 and inter_op > 1 else 1
 
 
 class TrainingDiverged(RuntimeError):
@@ -216,13 +227,20 @@ class Trainer:
         has no checkpoint yet: a warm start from another run's or a pretrained
         folder's weights, with a fresh optimizer and step 0. Ignored once the
         run has a checkpoint.
+      eval_shards: the evaluation predictor's ``keras_predictor(shards=)``
+        (``evaluation_shards`` of the thread pools); the errors it gives equal
+        one shard's up to float rounding.
     """
 
     def __init__(self, model_fn, sampler, model_dir, observed_frames=50, learning_rate=5e-5,
                  batch_size=16, iterations=1000, checkpoint_every=100, eval_every=0,
                  log_every=10, evaluate_fn=None, strategy=None, max_to_keep=5,
-                 jit_compile=False, log=None, init_weights=None, keep_evaluated=True):
+                 jit_compile=False, log=None, init_weights=None, keep_evaluated=True,
+                 eval_shards=1):
         self.sampler = sampler
+        if int(eval_shards) < 1:
+            raise ValueError(f"eval_shards must be >= 1, got {eval_shards}")
+        self.eval_shards = int(eval_shards)
         self._predictor = None
         self.keep_evaluated = bool(keep_evaluated)
         self.init_weights = init_weights
@@ -371,9 +389,10 @@ class Trainer:
         """The model's inference function (dropout off), made once and reused by
         every evaluation: it reads the model's variables, so it follows the
         training, and it is traced once per input shape for the run instead of
-        once per evaluation (``benchmarks/evaluation.py``)."""
+        once per evaluation (``benchmarks/evaluation.py``); its batches are
+        split into ``eval_shards`` parts forecast at once."""
         if self._predictor is None:
-            self._predictor = keras_predictor(self.model)
+            self._predictor = keras_predictor(self.model, shards=self.eval_shards)
         return self._predictor
 
     def evaluate(self, step, writer):

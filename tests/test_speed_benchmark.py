@@ -139,19 +139,22 @@ def test_forecast_latency_times_every_graph_of_one_function():
         speed.forecast_latency(runs=1, precisions=["float32"], rounds=0, model_config=small)
 
 
-def test_evaluation_benchmark_times_the_three_predictors(tmp_path, tiny_run):
+def test_evaluation_benchmark_times_the_four_predictors(tmp_path, tiny_run):
     """benchmarks/evaluation.py: interleaved evaluations; the reused predictor scores
-    exactly what a fresh one does, and traces the graph once per shape, not per evaluation."""
+    exactly what a fresh one does, and traces the graph once per shape, not per
+    evaluation; the sharded one scores it to float rounding."""
     import json
     out = tmp_path / "evaluation.json"
     proc = run_script(["benchmarks/evaluation.py", f"--model_dir={tiny_run}",
                        "--validation=S11", "--validation_protocol=256", "--evaluations=2",
                        f"--output_json={out}"], timeout=600)
     assert "reused_xla" in proc.stdout and "x later" in proc.stdout
+    assert "reused_sharded splits batches in" in proc.stdout
     record = json.load(open(out))
     assert record["validation_windows"] > 0 and record["test_windows"] > 0
+    assert record["shards"] >= 2
     settings = record["settings"]
-    assert set(settings) == {"traced_per_evaluation", "reused", "reused_xla"}
+    assert set(settings) == {"traced_per_evaluation", "reused", "reused_sharded", "reused_xla"}
     for name, f in settings.items():
         assert len(f["seconds"]) == 2 and all(s > 0 for s in f["seconds"])
         assert f["total_s"] == pytest.approx(sum(f["seconds"]))
@@ -159,10 +162,16 @@ def test_evaluation_benchmark_times_the_three_predictors(tmp_path, tiny_run):
         assert settings[name]["max_abs_error_diff"] == 0
         assert settings[name]["max_abs_prediction_diff"] == 0
     assert settings["reused_xla"]["max_abs_prediction_diff"] < 1e-4
+    assert settings["reused_sharded"]["max_abs_prediction_diff"] < 1e-5
+    assert settings["reused_sharded"]["max_abs_error_diff"] < 1e-5
     # Two input shapes (8 test and 256 validation windows): a reused predictor traces
     # each once for the run, a fresh one each again in every evaluation.
-    assert settings["reused"]["traces"] == settings["reused_xla"]["traces"] == 2
+    assert (settings["reused"]["traces"] == settings["reused_xla"]["traces"]
+            == settings["reused_sharded"]["traces"] == 2)
     assert settings["traced_per_evaluation"]["traces"] == 4
     bad = run_script(["benchmarks/evaluation.py", "--validation_protocol=256"], check=False,
                      timeout=120)
     assert bad.returncode != 0 and "--validation_protocol needs --validation" in bad.stderr
+    bad = run_script(["benchmarks/evaluation.py", "--settings=reused,fast"], check=False,
+                     timeout=120)
+    assert bad.returncode != 0 and "--settings: unknown fast" in bad.stderr

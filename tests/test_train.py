@@ -174,6 +174,7 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     (["--init_checkpoint=3"], "--init_checkpoint needs --init_from"),
     (["--init_from=/nonexistent/run"], "no config.json"),
     (["--inter_op_threads=-3"], "--inter_op_threads=-3 must be >= -1"),
+    (["--eval_shards=-1"], "--eval_shards=-1 must be >= 0"),
     (["--lr_schedule=cosine", "--lr_final=1"], "--lr_final=1.0 must be in [0, --lr=5e-05]"),
     (["--lr_schedule=exponential", "--lr_decay_rate=0"], "--lr_decay_rate=0.0 must be in (0, 1]"),
     (["--lr_schedule=linear"], "lr_schedule"),
@@ -597,3 +598,38 @@ def test_evaluations_reuse_one_traced_predictor_that_follows_training(tmp_path, 
     from cha_tf.predictors import keras_predictor
     fresh = data_utils.evaluate(keras_predictor(trainer.model), ds, with_mpjpe=False)
     np.testing.assert_allclose(fresh["average"]["mean"], means[-1], rtol=1e-6)
+
+
+def test_sharded_evaluations_score_what_one_part_does(tmp_path, synthetic_dataset):
+    """Trainer(eval_shards=2): the periodic evaluation splits its batches in two parts
+    (one per inter-op thread under training's one thread per op) and scores what an
+    unsharded predictor of the same weights scores, up to float rounding."""
+    import data_utils
+    from cha_tf.model import CHA
+    from cha_tf.predictors import keras_predictor
+    from cha_tf.training import Trainer
+    from data_utils.windows import TrainWindowSampler
+    ds = synthetic_dataset
+    history = []
+
+    def evaluate_fn(predictor):
+        history.append((predictor, data_utils.evaluate_with_validation(predictor, ds)))
+        return history[-1][1]
+
+    def make(**kwargs):
+        return Trainer(
+            lambda: CHA(skeleton="synthetic", used_dims=ds.stats.used_dims.tolist(),
+                        filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
+            TrainWindowSampler(ds.train_sequences, seed=0), str(tmp_path / "run"),
+            learning_rate=1e-2, batch_size=8, iterations=4, checkpoint_every=0, eval_every=2,
+            evaluate_fn=evaluate_fn, log=lambda msg: None, keep_evaluated=False, **kwargs)
+
+    with pytest.raises(ValueError, match="eval_shards must be >= 1, got 0"):
+        make(eval_shards=0)
+    trainer = make(eval_shards=2)
+    trainer.run()
+    assert len(history) == 2 and all(p.shards == 2 for p, _ in history)
+    assert history[0][0] is history[1][0]
+    one_part = data_utils.evaluate(keras_predictor(trainer.model), ds, with_mpjpe=False)
+    np.testing.assert_allclose(history[-1][1]["average"]["mean"], one_part["average"]["mean"],
+                               atol=1e-5)
