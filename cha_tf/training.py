@@ -122,8 +122,10 @@ def evaluation_shards(intra_op, inter_op):
 
     With one thread per op (training's automatic setting on small machines) a
     forecast is a chain of ops on one core; ``keras_predictor(shards=n)`` with
-    one shard per inter-op thread keeps every core busy (1.4-1.9x faster
-    evaluations on 2 cores, ``benchmarks/evaluation.py``). Otherwise 1.
+    one shard per inter-op thread keeps both cores busy between the ops
+    that already run in parallel (H2 / H3 nodes): a full H3.6M evaluation
+    with S11 validation, 1.19x faster on 2 cores (``benchmarks/evaluation.py``,
+    ``results/evaluation_sharded_h36m.json``). Otherwise 1.
     """
     return int(inter_op) if intra_op == 1 and inter_op > 1 else 1
 
