@@ -21,9 +21,10 @@ machine's drift falls on all alike), under training's thread pools:
   plain graph's by up to ~2e-5).
 
 ``--settings`` picks some of them (``reused`` always runs: the others are
-compared with it). Prints each evaluation's seconds (the first, tracing or compiling included,
-and the median of the rest), how many times each predictor traced its graph,
-and how far its errors and normalised outputs are from the plain graph's.
+compared with it). Prints each evaluation's seconds (the first, tracing or
+compiling included, and the median of the rest), how many times each
+predictor traced its graph, and how far its errors and normalised outputs
+are from the plain graph's.
 Without ``--model_dir`` the model is a full-size CHA with fresh weights (the
 time does not depend on them).
 """

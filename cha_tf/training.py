@@ -121,9 +121,9 @@ def evaluation_shards(intra_op, inter_op):
     """Batch shards for the periodic evaluation's predictor under the pools ``set_threads`` set.
 
     With one thread per op (training's automatic setting on small machines) a
-    forecast is a chain of ops on one core; ``keras_predictor(shards=n)`` with
-    one shard per inter-op thread keeps both cores busy between the ops
-    that already run in parallel (H2 / H3 nodes): a full H3.6M evaluation
+    forecast keeps a second core busy only where its ops are independent (H2 /
+    H3 nodes); ``keras_predictor(shards=n)`` with one shard per inter-op thread
+    keeps every core busy in between: a full H3.6M evaluation
     with S11 validation, 1.19x faster on 2 cores (``benchmarks/evaluation.py``,
     ``results/evaluation_sharded_h36m.json``). Otherwise 1.
     """
