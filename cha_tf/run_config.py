@@ -27,7 +27,7 @@ RESUME_KEYS = ("dataset", "actions", "batch", "lr", "eta", "l2", "dropout", "see
 # The learning-rate schedule must match too, compared as lr_schedule_record()
 # (so that --lr_decay_steps=0 means the same --iterations).
 # Flags that may change on resume (how, not what, is trained) are recorded in
-# config.json by each start: precision, rollout, threads, jit_compile.
+# config.json by each start: precision, rollout, threads, eval_shards, jit_compile.
 
 
 def write_json_atomic(path, obj):
