@@ -59,24 +59,27 @@ _SETTINGS = flags.DEFINE_list("settings", list(SETTINGS),
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.")
 
 
+def check_settings(settings):
+    """Raise ``ValueError`` naming any of ``settings`` that is not one of ``SETTINGS``."""
+    unknown = sorted(set(settings) - set(SETTINGS))
+    if unknown:
+        raise ValueError(f"unknown {', '.join(unknown)}; choose from {', '.join(SETTINGS)}")
+
+
 def make_predictors(model, shards=2, settings=SETTINGS):
     """``{setting: () -> predictor}``: what each evaluation of a setting scores with
     (``reused`` always; ``shards`` parts for ``reused_sharded``)."""
     from cha_tf.predictors import keras_predictor
-    unknown = set(settings) - set(SETTINGS)
-    if unknown:
-        raise ValueError(f"unknown settings {sorted(unknown)}; choose from {', '.join(SETTINGS)}")
-    kept = {"reused": keras_predictor(model)}
-    if "reused_sharded" in settings:
-        kept["reused_sharded"] = keras_predictor(model, shards=shards)
-    if "reused_xla" in settings:
-        kept["reused_xla"] = keras_predictor(model, jit_compile=True)
+    check_settings(settings)
+    options = {"reused": {}, "reused_sharded": {"shards": shards},
+               "reused_xla": {"jit_compile": True}}
     out = {}
     for name in SETTINGS:
         if name == "traced_per_evaluation" and name in settings:
             out[name] = lambda: keras_predictor(model)
-        elif name in kept:
-            out[name] = (lambda p: lambda: p)(kept[name])
+        elif name == "reused" or (name in settings and name in options):
+            kept = keras_predictor(model, **options[name])
+            out[name] = lambda kept=kept: kept
     return out
 
 
@@ -143,10 +146,10 @@ def main(argv):
         raise app.UsageError(f"--data_dir is required for --dataset={_DATASET.value}")
     if _VALIDATION_PROTOCOL.value and not _VALIDATION.value:
         raise app.UsageError("--validation_protocol needs --validation")
-    unknown = sorted(set(_SETTINGS.value) - set(SETTINGS))
-    if unknown:
-        raise app.UsageError(f"--settings: unknown {', '.join(unknown)}; choose from "
-                             f"{', '.join(SETTINGS)}")
+    try:
+        check_settings(_SETTINGS.value)
+    except ValueError as e:
+        raise app.UsageError(f"--settings: {e}") from None
     from cha_tf.training import evaluation_shards, set_threads
     threads = set_threads()  # as train.py: before any TensorFlow work
     shards = max(2, evaluation_shards(*threads))
