@@ -181,19 +181,24 @@ def restore_latest(checkpoint, manager, log=print, optional=("seed_states",)):
     extra = {k: v for k, v in children.items() if k in optional}
     for path in reversed(manager.checkpoints):
         try:
-            required.restore(path).assert_existing_objects_matched()
+            # Each partial Checkpoint reads only its own part of the file;
+            # expect_partial() says so, or TF logs every other value in it as
+            # "could not be found in the restored object" when the status goes.
+            required.restore(path).assert_existing_objects_matched().expect_partial()
             if extra:
                 reader = tf.train.load_checkpoint(path)
                 graph = reader.get_tensor("_CHECKPOINTABLE_OBJECT_GRAPH")
                 present = [k for k in extra if k.encode() in graph]
                 if present:
                     tf.train.Checkpoint(**{k: extra[k] for k in present}).restore(
-                        path).assert_existing_objects_matched()
+                        path).assert_existing_objects_matched().expect_partial()
                 missing = sorted(set(extra) - set(present))
                 if missing:
                     log(f"note: {path} predates saving {', '.join(missing)}; continuing without")
             return path
-        except (tf.errors.OpError, AssertionError, ValueError) as e:
+        # A truncated data file raises IndexError ("Read less bytes than
+        # requested") from TF's checkpoint reader, not an OpError.
+        except (tf.errors.OpError, AssertionError, ValueError, IndexError) as e:
             log(f"warning: checkpoint {path} is unreadable ({type(e).__name__}: "
                 f"{str(e).splitlines()[0][:200]}); trying the previous one")
     return None
