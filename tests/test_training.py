@@ -32,8 +32,8 @@ def tf_log():
 
 
 def _state(seed_states=True, seed=0):
-    """The Trainer's checkpoint layout on a small model with dropout."""
-    keras.utils.set_random_seed(seed)
+    """The Trainer's checkpoint layout on a small model with dropout (weights
+    drawn afresh each call; no global seed is set, so other tests are untouched)."""
     model = keras.Sequential([keras.Input((3,)), keras.layers.Dense(4), keras.layers.Dropout(0.5, seed=seed + 1),
                               keras.layers.Dense(2)])
     optimizer = keras.optimizers.Adam(1e-3)
