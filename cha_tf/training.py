@@ -24,7 +24,7 @@ import tensorflow as tf
 
 from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
-from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl
+from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl, read_jsonl
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest", "evaluation_shards",
            "split_cpu_devices", "set_threads", "resolve_threads", "LR_SCHEDULES",
@@ -436,16 +436,37 @@ class Trainer:
                      + " ".join(f"{ms}ms={v:.3f}" for ms, v in zip(result["horizons_ms"], avg)))
         return result
 
+    def _evaluation_missing(self, step):
+        """Whether the restored ``step`` was due an evaluation (a multiple of
+        ``eval_every``, or the last step) that the history does not hold: a
+        machine that dies between a checkpoint and its evaluation would
+        otherwise lose that evaluation, and with it a ``best_validation``
+        candidate, for good."""
+        if not (self.evaluate_fn and self.eval_every and self.is_chief and step > 0):
+            return False
+        if step % self.eval_every and step != self.iterations:
+            return False
+        history = read_jsonl(os.path.join(self.model_dir, HISTORY_FILE))
+        return not any(entry.get("step") == step for entry in history)
+
     def run(self):
         """Train to ``iterations``; returns a summary dict (``status`` says how it ended)."""
         self.restore()
         start = int(self.step.numpy())
-        if start >= self.iterations:
+        catch_up = self._evaluation_missing(start)
+        if start >= self.iterations and not catch_up:
             self.log(f"already at step {start} >= --iterations={self.iterations}; nothing to do")
             return {"status": "complete", "step": start}
         writer = None
         if self.is_chief:
             writer = tf.summary.create_file_writer(os.path.join(self.model_dir, "logs"))
+        if catch_up:
+            self.log(f"step {start} is due an evaluation that {HISTORY_FILE} lacks (the last start "
+                     f"ended after its checkpoint, before its evaluation); evaluating it now")
+            self.evaluate(start, writer)
+            if start >= self.iterations:
+                writer.flush()
+                return {"status": "complete", "step": start}
         metrics_path = os.path.join(self.model_dir, "metrics.jsonl")
         iterator = iter(self._dataset_fn(start))
         previous = self._install_signals()

@@ -92,6 +92,42 @@ def test_sigkill_resume_loses_at_most_checkpoint_every(tmp_path):
     assert int(first.split()[1].split("/")[0]) == killed_at + 1
 
 
+def _history(model_dir):
+    return [json.loads(l) for l in open(os.path.join(model_dir, "eval_history.jsonl"))]
+
+
+def _drop_last_history_record(model_dir):
+    path = os.path.join(model_dir, "eval_history.jsonl")
+    lines = open(path).readlines()
+    with open(path, "w") as f:
+        f.writelines(lines[:-1])
+    return json.loads(lines[-1])
+
+
+def test_resume_catches_up_an_evaluation_lost_after_its_checkpoint(tmp_path):
+    """A machine that dies after step N's checkpoint but during step N's
+    evaluation leaves no record of N; the resumed run evaluates N first."""
+    d = str(tmp_path / "run")
+    flags = TINY + ["--eval_every=3", "--checkpoint_every=3", "--seed=2", f"--model_dir={d}"]
+    run_script(["train.py", "--iterations=3"] + flags)
+    lost = _drop_last_history_record(d)
+    assert lost["step"] == 3 and _history(d) == []
+    out = run_script(["train.py", "--iterations=6"] + flags).stdout
+    assert "step 3 is due an evaluation that eval_history.jsonl lacks" in out
+    history = _history(d)
+    assert [h["step"] for h in history] == [3, 6]
+    # Same weights, same windows: the caught-up record is the lost one.
+    np.testing.assert_allclose(history[0]["average"]["mean"], lost["average"]["mean"], atol=1e-6)
+    # The run's last step counts too, and a complete history asks for nothing.
+    _drop_last_history_record(d)
+    out = run_script(["train.py", "--iterations=6"] + flags).stdout
+    assert "step 6 is due an evaluation" in out and "nothing to do" not in out
+    assert [h["step"] for h in _history(d)] == [3, 6]
+    out = run_script(["train.py", "--iterations=6"] + flags).stdout
+    assert "nothing to do" in out and "due an evaluation" not in out
+    assert [h["step"] for h in _history(d)] == [3, 6]
+
+
 def test_sigterm_then_resume_equals_uninterrupted_run(tmp_path):
     common = ["--iterations=16", "--checkpoint_every=100", "--deterministic", "--seed=3"] + TINY
     full = str(tmp_path / "full")
