@@ -93,7 +93,8 @@ def test_sigkill_resume_loses_at_most_checkpoint_every(tmp_path):
 
 
 def _history(model_dir):
-    return [json.loads(l) for l in open(os.path.join(model_dir, "eval_history.jsonl"))]
+    from cha_tf import run_config
+    return run_config.read_jsonl(os.path.join(model_dir, run_config.HISTORY_FILE))
 
 
 def _drop_last_history_record(model_dir):
