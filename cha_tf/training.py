@@ -21,6 +21,7 @@ import time
 
 import keras
 import tensorflow as tf
+from tensorflow.core.protobuf import trackable_object_graph_pb2
 
 from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
@@ -167,6 +168,14 @@ def worker_info():
     return ttype, index, is_chief
 
 
+def checkpoint_root_children(path):
+    """The names of the objects saved at the top of checkpoint ``path`` (its
+    root node's children in the object graph, e.g. ``model``, ``step``)."""
+    graph = trackable_object_graph_pb2.TrackableObjectGraph()
+    graph.ParseFromString(tf.train.load_checkpoint(path).get_tensor("_CHECKPOINTABLE_OBJECT_GRAPH"))
+    return {child.local_name for child in graph.nodes[0].children}
+
+
 def restore_latest(checkpoint, manager, log=print, optional=("seed_states",)):
     """Restore the newest readable checkpoint; returns its path or None.
 
@@ -186,9 +195,8 @@ def restore_latest(checkpoint, manager, log=print, optional=("seed_states",)):
             # "could not be found in the restored object" when the status goes.
             required.restore(path).assert_existing_objects_matched().expect_partial()
             if extra:
-                reader = tf.train.load_checkpoint(path)
-                graph = reader.get_tensor("_CHECKPOINTABLE_OBJECT_GRAPH")
-                present = [k for k in extra if k.encode() in graph]
+                saved = checkpoint_root_children(path)
+                present = [k for k in extra if k in saved]
                 if present:
                     tf.train.Checkpoint(**{k: extra[k] for k in present}).restore(
                         path).assert_existing_objects_matched().expect_partial()
@@ -460,20 +468,25 @@ class Trainer:
         writer = None
         if self.is_chief:
             writer = tf.summary.create_file_writer(os.path.join(self.model_dir, "logs"))
-        if catch_up:
-            self.log(f"step {start} is due an evaluation that {HISTORY_FILE} lacks (the last start "
-                     f"ended after its checkpoint, before its evaluation); evaluating it now")
-            self.evaluate(start, writer)
-            if start >= self.iterations:
-                writer.flush()
-                return {"status": "complete", "step": start}
-        metrics_path = os.path.join(self.model_dir, "metrics.jsonl")
-        iterator = iter(self._dataset_fn(start))
+        # Installed before the catch-up evaluation, so that a SIGTERM during it
+        # also ends with the clean message (after the evaluation is recorded).
         previous = self._install_signals()
         status, t0 = "complete", time.time()
         timed_from, timed_t = None, None
+        evaluated = None  # the last step evaluated by this call
         try:
-            for step in range(start, self.iterations):
+            if catch_up:
+                self.log(f"step {start} is due an evaluation that {HISTORY_FILE} lacks (the last "
+                         f"start ended after its checkpoint, before its evaluation); "
+                         f"evaluating it now")
+                self.evaluate(start, writer)
+                evaluated = start
+                if self._stop_signal:
+                    status = "interrupted"
+            metrics_path = os.path.join(self.model_dir, "metrics.jsonl")
+            end = self.iterations if status == "complete" else start
+            iterator = iter(self._dataset_fn(start)) if end > start else None
+            for step in range(start, end):
                 data_loss, reg = self._train_step(iterator)
                 loss = float(data_loss.numpy())
                 reg = float(reg.numpy())
@@ -511,6 +524,7 @@ class Trainer:
                     self.save()
                 if self.eval_every and done % self.eval_every == 0:
                     self.evaluate(done, writer)
+                    evaluated = done
                 if self._stop_signal:
                     status = "interrupted"
                     break
@@ -525,7 +539,7 @@ class Trainer:
         if status == "interrupted":
             self.log(f"stopped by {self._stop_signal} at step {step}; checkpoint saved to "
                      f"{self.manager.latest_checkpoint}; run the same command to resume")
-        elif self.eval_every and step % self.eval_every != 0:
+        elif self.eval_every and evaluated != step:
             self.evaluate(step, writer)
         if writer is not None:
             writer.flush()

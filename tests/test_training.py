@@ -128,3 +128,84 @@ def test_restore_latest_without_a_readable_checkpoint_returns_none(tmp_path):
     notes = []
     assert restore_latest(checkpoint, _manager(checkpoint, tmp_path), notes.append) is None
     assert len(notes) == 1 and "ckpt-1 is unreadable" in notes[0]
+
+
+def _tiny_trainer(ds, model_dir, iterations, evaluate_fn, messages):
+    from cha_tf.model import CHA
+    from cha_tf.training import Trainer
+    from data_utils.windows import TrainWindowSampler
+    return Trainer(
+        lambda: CHA(skeleton="synthetic", used_dims=ds.stats.used_dims.tolist(),
+                    filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
+        TrainWindowSampler(ds.train_sequences, seed=0), str(model_dir), learning_rate=1e-2,
+        batch_size=8, iterations=iterations, checkpoint_every=2, eval_every=2,
+        evaluate_fn=evaluate_fn, log=messages.append, keep_evaluated=False)
+
+
+def _steps(model_dir, name="eval_history.jsonl"):
+    from cha_tf.run_config import read_jsonl
+    return [r["step"] for r in read_jsonl(os.path.join(model_dir, name))]
+
+
+def _drop_history_record(model_dir, step):
+    path = os.path.join(model_dir, "eval_history.jsonl")
+    lines = open(path).readlines()
+    kept = [line for line in lines if f'"step": {step}' not in line]
+    assert len(kept) == len(lines) - 1
+    open(path, "w").writelines(kept)
+
+
+def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, synthetic_dataset):
+    """Trainer.run installs its SIGTERM handler before a catch-up evaluation: a
+    SIGTERM during it lets the evaluation be recorded, trains no step and ends
+    with the resume message (the default handler used to kill the process)."""
+    import signal
+
+    import data_utils
+    ds, run, messages = synthetic_dataset, tmp_path / "run", []
+
+    def evaluate_fn(predictor):
+        return data_utils.evaluate_with_validation(predictor, ds)
+
+    _tiny_trainer(ds, run, 2, evaluate_fn, messages).run()
+    _drop_history_record(run, 2)
+    metrics_before = _steps(run, "metrics.jsonl")
+
+    def evaluate_then_signal(predictor):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return evaluate_fn(predictor)
+
+    messages.clear()
+    handler_before = signal.getsignal(signal.SIGTERM)
+    summary = _tiny_trainer(ds, run, 4, evaluate_then_signal, messages).run()
+    assert summary["status"] == "interrupted" and summary["step"] == 2
+    assert any("step 2 is due an evaluation" in m for m in messages)
+    assert any(m.startswith("stopped by SIGTERM at step 2") for m in messages)
+    assert _steps(run) == [2] and _steps(run, "metrics.jsonl") == metrics_before
+    assert signal.getsignal(signal.SIGTERM) is handler_before  # put back
+    # The next start has nothing to catch up and trains on.
+    messages.clear()
+    summary = _tiny_trainer(ds, run, 4, evaluate_fn, messages).run()
+    assert summary["status"] == "complete" and summary["step"] == 4
+    assert not any("due an evaluation" in m for m in messages)
+    assert _steps(run) == [2, 4]
+
+
+def test_a_caught_up_last_step_off_the_grid_is_evaluated_once(tmp_path, synthetic_dataset):
+    """--iterations off the --eval_every grid: the last step's evaluation, lost and
+    caught up, is recorded once (the end-of-run evaluation does not repeat it)."""
+    import data_utils
+    ds, run, messages = synthetic_dataset, tmp_path / "run", []
+    calls = []
+
+    def evaluate_fn(predictor):
+        calls.append(1)
+        return data_utils.evaluate_with_validation(predictor, ds)
+
+    _tiny_trainer(ds, run, 3, evaluate_fn, messages).run()
+    assert _steps(run) == [2, 3]
+    _drop_history_record(run, 3)
+    calls.clear()
+    summary = _tiny_trainer(ds, run, 3, evaluate_fn, messages).run()
+    assert summary == {**summary, "status": "complete", "step": 3}
+    assert len(calls) == 1 and _steps(run) == [2, 3]
