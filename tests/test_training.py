@@ -130,7 +130,7 @@ def test_restore_latest_without_a_readable_checkpoint_returns_none(tmp_path):
     assert len(notes) == 1 and "ckpt-1 is unreadable" in notes[0]
 
 
-def _tiny_trainer(ds, model_dir, iterations, evaluate_fn, messages):
+def _tiny_trainer(ds, model_dir, iterations, evaluate_fn, messages, **kwargs):
     from cha_tf.model import CHA
     from cha_tf.training import Trainer
     from data_utils.windows import TrainWindowSampler
@@ -139,7 +139,7 @@ def _tiny_trainer(ds, model_dir, iterations, evaluate_fn, messages):
                     filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
         TrainWindowSampler(ds.train_sequences, seed=0), str(model_dir), learning_rate=1e-2,
         batch_size=8, iterations=iterations, checkpoint_every=2, eval_every=2,
-        evaluate_fn=evaluate_fn, log=messages.append, keep_evaluated=False)
+        evaluate_fn=evaluate_fn, log=messages.append, keep_evaluated=False, **kwargs)
 
 
 def _steps(model_dir, name="eval_history.jsonl"):
@@ -209,3 +209,35 @@ def test_a_caught_up_last_step_off_the_grid_is_evaluated_once(tmp_path, syntheti
     summary = _tiny_trainer(ds, run, 3, evaluate_fn, messages).run()
     assert summary == {**summary, "status": "complete", "step": 3}
     assert len(calls) == 1 and _steps(run) == [2, 3]
+
+
+def test_a_run_whose_checkpoints_are_all_unreadable_is_refused_untouched(tmp_path, synthetic_dataset):
+    """Trainer.run does not start over beside checkpoints it cannot read (the
+    manager would delete them as it saves new ones): it raises, naming the
+    folder, and leaves every file as it was."""
+    import data_utils
+    from cha_tf.pretrained import weight_key
+    ds, run, messages = synthetic_dataset, tmp_path / "run", []
+
+    def evaluate_fn(predictor):
+        return data_utils.evaluate_with_validation(predictor, ds)
+
+    trainer = _tiny_trainer(ds, run, 4, evaluate_fn, messages)
+    trainer.run()
+    init = {weight_key(w): w.numpy() for w in trainer.model.weights}
+    # A run with checkpoints keeps its own weights, and says the initial ones go unused.
+    messages.clear()
+    again = _tiny_trainer(ds, run, 4, evaluate_fn, messages, init_weights=init)
+    assert again.restore().endswith("ckpt-4")
+    assert "note: the run has checkpoints, so its initial weights are not used" in messages
+    ckpt_dir = run / "checkpoints"
+    for data in ckpt_dir.glob("ckpt-*.data-*"):
+        data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    before = {p.name: p.read_bytes() for p in ckpt_dir.iterdir() if p.is_file()}
+    history = (run / "eval_history.jsonl").read_bytes()
+    messages.clear()
+    with pytest.raises(RuntimeError, match=f"no readable checkpoint in {ckpt_dir}; move it away"):
+        _tiny_trainer(ds, run, 8, evaluate_fn, messages).run()
+    assert sum("is unreadable" in m for m in messages) == len(list(ckpt_dir.glob("ckpt-*.index")))
+    assert {p.name: p.read_bytes() for p in ckpt_dir.iterdir() if p.is_file()} == before
+    assert (run / "eval_history.jsonl").read_bytes() == history
