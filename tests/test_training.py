@@ -176,13 +176,25 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
         return evaluate_fn(predictor)
 
     messages.clear()
-    handler_before = signal.getsignal(signal.SIGTERM)
-    summary = _tiny_trainer(ds, run, 4, evaluate_then_signal, messages).run()
+    # A handler of the test's own, so that a trainer which left SIGTERM to it
+    # fails the assertions below instead of killing pytest.
+    missed = []
+
+    def guard(signum, frame):
+        missed.append(signum)
+
+    default = signal.signal(signal.SIGTERM, guard)
+    try:
+        summary = _tiny_trainer(ds, run, 4, evaluate_then_signal, messages).run()
+        handler_after = signal.getsignal(signal.SIGTERM)
+    finally:
+        signal.signal(signal.SIGTERM, default)
+    assert not missed, "the trainer's handler was not installed during the catch-up"
+    assert handler_after is guard  # put back
     assert summary["status"] == "interrupted" and summary["step"] == 2
     assert any("step 2 is due an evaluation" in m for m in messages)
     assert any(m.startswith("stopped by SIGTERM at step 2") for m in messages)
     assert _steps(run) == [2] and _steps(run, "metrics.jsonl") == metrics_before
-    assert signal.getsignal(signal.SIGTERM) is handler_before  # put back
     # The next start has nothing to catch up and trains on.
     messages.clear()
     summary = _tiny_trainer(ds, run, 4, evaluate_fn, messages).run()
