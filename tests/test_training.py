@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
+from cha_tf.run_config import HISTORY_FILE, read_jsonl
 from cha_tf.training import restore_latest
 
 
@@ -130,7 +131,14 @@ def test_restore_latest_without_a_readable_checkpoint_returns_none(tmp_path):
     assert len(notes) == 1 and "ckpt-1 is unreadable" in notes[0]
 
 
-def _tiny_trainer(ds, model_dir, iterations, evaluate_fn, messages, **kwargs):
+def _evaluate(ds, predictor):
+    import data_utils
+    return data_utils.evaluate_with_validation(predictor, ds)
+
+
+def _tiny_trainer(ds, model_dir, iterations, messages, evaluate_fn=None, **kwargs):
+    """A small CHA trainer on ``ds`` that checkpoints and evaluates every 2 steps
+    (``evaluate_fn`` defaults to scoring ``ds``'s test and validation windows)."""
     from cha_tf.model import CHA
     from cha_tf.training import Trainer
     from data_utils.windows import TrainWindowSampler
@@ -139,16 +147,16 @@ def _tiny_trainer(ds, model_dir, iterations, evaluate_fn, messages, **kwargs):
                     filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
         TrainWindowSampler(ds.train_sequences, seed=0), str(model_dir), learning_rate=1e-2,
         batch_size=8, iterations=iterations, checkpoint_every=2, eval_every=2,
-        evaluate_fn=evaluate_fn, log=messages.append, keep_evaluated=False, **kwargs)
+        evaluate_fn=evaluate_fn or (lambda predictor: _evaluate(ds, predictor)),
+        log=messages.append, keep_evaluated=False, **kwargs)
 
 
-def _steps(model_dir, name="eval_history.jsonl"):
-    from cha_tf.run_config import read_jsonl
+def _steps(model_dir, name=HISTORY_FILE):
     return [r["step"] for r in read_jsonl(os.path.join(model_dir, name))]
 
 
 def _drop_history_record(model_dir, step):
-    path = os.path.join(model_dir, "eval_history.jsonl")
+    path = os.path.join(model_dir, HISTORY_FILE)
     lines = open(path).readlines()
     kept = [line for line in lines if f'"step": {step}' not in line]
     assert len(kept) == len(lines) - 1
@@ -161,19 +169,14 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
     with the resume message (the default handler used to kill the process)."""
     import signal
 
-    import data_utils
     ds, run, messages = synthetic_dataset, tmp_path / "run", []
-
-    def evaluate_fn(predictor):
-        return data_utils.evaluate_with_validation(predictor, ds)
-
-    _tiny_trainer(ds, run, 2, evaluate_fn, messages).run()
+    _tiny_trainer(ds, run, 2, messages).run()
     _drop_history_record(run, 2)
     metrics_before = _steps(run, "metrics.jsonl")
 
     def evaluate_then_signal(predictor):
         os.kill(os.getpid(), signal.SIGTERM)
-        return evaluate_fn(predictor)
+        return _evaluate(ds, predictor)
 
     messages.clear()
     # A handler of the test's own, so that a trainer which left SIGTERM to it
@@ -185,7 +188,7 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
 
     default = signal.signal(signal.SIGTERM, guard)
     try:
-        summary = _tiny_trainer(ds, run, 4, evaluate_then_signal, messages).run()
+        summary = _tiny_trainer(ds, run, 4, messages, evaluate_then_signal).run()
         handler_after = signal.getsignal(signal.SIGTERM)
     finally:
         signal.signal(signal.SIGTERM, default)
@@ -197,7 +200,7 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
     assert _steps(run) == [2] and _steps(run, "metrics.jsonl") == metrics_before
     # The next start has nothing to catch up and trains on.
     messages.clear()
-    summary = _tiny_trainer(ds, run, 4, evaluate_fn, messages).run()
+    summary = _tiny_trainer(ds, run, 4, messages).run()
     assert summary["status"] == "complete" and summary["step"] == 4
     assert not any("due an evaluation" in m for m in messages)
     assert _steps(run) == [2, 4]
@@ -206,19 +209,18 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
 def test_a_caught_up_last_step_off_the_grid_is_evaluated_once(tmp_path, synthetic_dataset):
     """--iterations off the --eval_every grid: the last step's evaluation, lost and
     caught up, is recorded once (the end-of-run evaluation does not repeat it)."""
-    import data_utils
     ds, run, messages = synthetic_dataset, tmp_path / "run", []
     calls = []
 
     def evaluate_fn(predictor):
         calls.append(1)
-        return data_utils.evaluate_with_validation(predictor, ds)
+        return _evaluate(ds, predictor)
 
-    _tiny_trainer(ds, run, 3, evaluate_fn, messages).run()
+    _tiny_trainer(ds, run, 3, messages, evaluate_fn).run()
     assert _steps(run) == [2, 3]
     _drop_history_record(run, 3)
     calls.clear()
-    summary = _tiny_trainer(ds, run, 3, evaluate_fn, messages).run()
+    summary = _tiny_trainer(ds, run, 3, messages, evaluate_fn).run()
     assert summary == {**summary, "status": "complete", "step": 3}
     assert len(calls) == 1 and _steps(run) == [2, 3]
 
@@ -227,29 +229,24 @@ def test_a_run_whose_checkpoints_are_all_unreadable_is_refused_untouched(tmp_pat
     """Trainer.run does not start over beside checkpoints it cannot read (the
     manager would delete them as it saves new ones): it raises, naming the
     folder, and leaves every file as it was."""
-    import data_utils
     from cha_tf.pretrained import weight_key
     ds, run, messages = synthetic_dataset, tmp_path / "run", []
-
-    def evaluate_fn(predictor):
-        return data_utils.evaluate_with_validation(predictor, ds)
-
-    trainer = _tiny_trainer(ds, run, 4, evaluate_fn, messages)
+    trainer = _tiny_trainer(ds, run, 4, messages)
     trainer.run()
     init = {weight_key(w): w.numpy() for w in trainer.model.weights}
     # A run with checkpoints keeps its own weights, and says the initial ones go unused.
     messages.clear()
-    again = _tiny_trainer(ds, run, 4, evaluate_fn, messages, init_weights=init)
+    again = _tiny_trainer(ds, run, 4, messages, init_weights=init)
     assert again.restore().endswith("ckpt-4")
     assert "note: the run has checkpoints, so its initial weights are not used" in messages
     ckpt_dir = run / "checkpoints"
     for data in ckpt_dir.glob("ckpt-*.data-*"):
         data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
     before = {p.name: p.read_bytes() for p in ckpt_dir.iterdir() if p.is_file()}
-    history = (run / "eval_history.jsonl").read_bytes()
+    history = (run / HISTORY_FILE).read_bytes()
     messages.clear()
     with pytest.raises(RuntimeError, match=f"no readable checkpoint in {ckpt_dir}; move it away"):
-        _tiny_trainer(ds, run, 8, evaluate_fn, messages).run()
+        _tiny_trainer(ds, run, 8, messages).run()
     assert sum("is unreadable" in m for m in messages) == len(list(ckpt_dir.glob("ckpt-*.index")))
     assert {p.name: p.read_bytes() for p in ckpt_dir.iterdir() if p.is_file()} == before
-    assert (run / "eval_history.jsonl").read_bytes() == history
+    assert (run / HISTORY_FILE).read_bytes() == history
