@@ -65,6 +65,26 @@ def run_script(args, timeout=600, env=None, check=True):
     return proc
 
 
+def tiny_trainer(ds, model_dir, iterations, evaluate_fn=None, log=None, checkpoint_every=2,
+                 eval_every=2, **kwargs):
+    """A small CHA ``Trainer`` on the in-memory dataset ``ds`` (batch 8, lr 1e-2),
+    for in-process training tests; ``evaluate_fn`` defaults to scoring ``ds``'s
+    test and validation windows, ``log`` to discarding the messages."""
+    import data_utils
+    from cha_tf.model import CHA
+    from cha_tf.training import Trainer
+    from data_utils.windows import TrainWindowSampler
+    return Trainer(
+        lambda: CHA(skeleton="synthetic", used_dims=ds.stats.used_dims.tolist(),
+                    filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
+        TrainWindowSampler(ds.train_sequences, seed=0), str(model_dir), learning_rate=1e-2,
+        batch_size=8, iterations=iterations, checkpoint_every=checkpoint_every,
+        eval_every=eval_every,
+        evaluate_fn=evaluate_fn or (lambda predictor: data_utils.evaluate_with_validation(
+            predictor, ds)),
+        log=log or (lambda message: None), keep_evaluated=False, **kwargs)
+
+
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """A small model trained for a few steps with train.py (shared by eval/export tests)."""

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_script
+from conftest import ROOT, run_script, tiny_trainer
 
 pytestmark = pytest.mark.slow
 
@@ -607,9 +607,6 @@ def test_evaluations_reuse_one_traced_predictor_that_follows_training(tmp_path, 
     per input shape for the run (not once per evaluation), and reading the weights
     as they train (each evaluation scores the current step)."""
     import data_utils
-    from cha_tf.model import CHA
-    from cha_tf.training import Trainer
-    from data_utils.windows import TrainWindowSampler
     ds = synthetic_dataset
     predictors = []
 
@@ -617,12 +614,7 @@ def test_evaluations_reuse_one_traced_predictor_that_follows_training(tmp_path, 
         predictors.append(predictor)
         return data_utils.evaluate_with_validation(predictor, ds)
 
-    trainer = Trainer(
-        lambda: CHA(skeleton="synthetic", used_dims=ds.stats.used_dims.tolist(),
-                    filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
-        TrainWindowSampler(ds.train_sequences, seed=0), str(tmp_path / "run"),
-        learning_rate=1e-2, batch_size=8, iterations=6, checkpoint_every=0, eval_every=2,
-        evaluate_fn=evaluate_fn, log=lambda msg: None, keep_evaluated=False)
+    trainer = tiny_trainer(ds, tmp_path / "run", 6, evaluate_fn, checkpoint_every=0)
     trainer.run()
     history = [json.loads(line) for line in open(tmp_path / "run" / "eval_history.jsonl")]
     assert [h["step"] for h in history] == [2, 4, 6]
@@ -642,10 +634,7 @@ def test_sharded_evaluations_score_what_one_part_does(tmp_path, synthetic_datase
     (one per inter-op thread under training's one thread per op) and scores what an
     unsharded predictor of the same weights scores, up to float rounding."""
     import data_utils
-    from cha_tf.model import CHA
     from cha_tf.predictors import keras_predictor
-    from cha_tf.training import Trainer
-    from data_utils.windows import TrainWindowSampler
     ds = synthetic_dataset
     history = []
 
@@ -654,12 +643,7 @@ def test_sharded_evaluations_score_what_one_part_does(tmp_path, synthetic_datase
         return history[-1][1]
 
     def make(**kwargs):
-        return Trainer(
-            lambda: CHA(skeleton="synthetic", used_dims=ds.stats.used_dims.tolist(),
-                        filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
-            TrainWindowSampler(ds.train_sequences, seed=0), str(tmp_path / "run"),
-            learning_rate=1e-2, batch_size=8, iterations=4, checkpoint_every=0, eval_every=2,
-            evaluate_fn=evaluate_fn, log=lambda msg: None, keep_evaluated=False, **kwargs)
+        return tiny_trainer(ds, tmp_path / "run", 4, evaluate_fn, checkpoint_every=0, **kwargs)
 
     with pytest.raises(ValueError, match="eval_shards must be >= 1, got 0"):
         make(eval_shards=0)

@@ -11,6 +11,7 @@ import tensorflow as tf
 
 from cha_tf.run_config import HISTORY_FILE, read_jsonl
 from cha_tf.training import restore_latest
+from conftest import tiny_trainer
 
 
 class _Records(logging.Handler):
@@ -136,21 +137,6 @@ def _evaluate(ds, predictor):
     return data_utils.evaluate_with_validation(predictor, ds)
 
 
-def _tiny_trainer(ds, model_dir, iterations, messages, evaluate_fn=None, **kwargs):
-    """A small CHA trainer on ``ds`` that checkpoints and evaluates every 2 steps
-    (``evaluate_fn`` defaults to scoring ``ds``'s test and validation windows)."""
-    from cha_tf.model import CHA
-    from cha_tf.training import Trainer
-    from data_utils.windows import TrainWindowSampler
-    return Trainer(
-        lambda: CHA(skeleton="synthetic", used_dims=ds.stats.used_dims.tolist(),
-                    filters=(4, 8, 8), feature_units=8, decoder_units=8, rollout="loop"),
-        TrainWindowSampler(ds.train_sequences, seed=0), str(model_dir), learning_rate=1e-2,
-        batch_size=8, iterations=iterations, checkpoint_every=2, eval_every=2,
-        evaluate_fn=evaluate_fn or (lambda predictor: _evaluate(ds, predictor)),
-        log=messages.append, keep_evaluated=False, **kwargs)
-
-
 def _steps(model_dir, name=HISTORY_FILE):
     return [r["step"] for r in read_jsonl(os.path.join(model_dir, name))]
 
@@ -170,7 +156,7 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
     import signal
 
     ds, run, messages = synthetic_dataset, tmp_path / "run", []
-    _tiny_trainer(ds, run, 2, messages).run()
+    tiny_trainer(ds, run, 2, log=messages.append).run()
     _drop_history_record(run, 2)
     metrics_before = _steps(run, "metrics.jsonl")
 
@@ -188,7 +174,7 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
 
     default = signal.signal(signal.SIGTERM, guard)
     try:
-        summary = _tiny_trainer(ds, run, 4, messages, evaluate_then_signal).run()
+        summary = tiny_trainer(ds, run, 4, evaluate_then_signal, log=messages.append).run()
         handler_after = signal.getsignal(signal.SIGTERM)
     finally:
         signal.signal(signal.SIGTERM, default)
@@ -200,7 +186,7 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
     assert _steps(run) == [2] and _steps(run, "metrics.jsonl") == metrics_before
     # The next start has nothing to catch up and trains on.
     messages.clear()
-    summary = _tiny_trainer(ds, run, 4, messages).run()
+    summary = tiny_trainer(ds, run, 4, log=messages.append).run()
     assert summary["status"] == "complete" and summary["step"] == 4
     assert not any("due an evaluation" in m for m in messages)
     assert _steps(run) == [2, 4]
@@ -216,11 +202,11 @@ def test_a_caught_up_last_step_off_the_grid_is_evaluated_once(tmp_path, syntheti
         calls.append(1)
         return _evaluate(ds, predictor)
 
-    _tiny_trainer(ds, run, 3, messages, evaluate_fn).run()
+    tiny_trainer(ds, run, 3, evaluate_fn, log=messages.append).run()
     assert _steps(run) == [2, 3]
     _drop_history_record(run, 3)
     calls.clear()
-    summary = _tiny_trainer(ds, run, 3, messages, evaluate_fn).run()
+    summary = tiny_trainer(ds, run, 3, evaluate_fn, log=messages.append).run()
     assert summary == {**summary, "status": "complete", "step": 3}
     assert len(calls) == 1 and _steps(run) == [2, 3]
 
@@ -231,12 +217,12 @@ def test_a_run_whose_checkpoints_are_all_unreadable_is_refused_untouched(tmp_pat
     folder, and leaves every file as it was."""
     from cha_tf.pretrained import weight_key
     ds, run, messages = synthetic_dataset, tmp_path / "run", []
-    trainer = _tiny_trainer(ds, run, 4, messages)
+    trainer = tiny_trainer(ds, run, 4, log=messages.append)
     trainer.run()
     init = {weight_key(w): w.numpy() for w in trainer.model.weights}
     # A run with checkpoints keeps its own weights, and says the initial ones go unused.
     messages.clear()
-    again = _tiny_trainer(ds, run, 4, messages, init_weights=init)
+    again = tiny_trainer(ds, run, 4, log=messages.append, init_weights=init)
     assert again.restore().endswith("ckpt-4")
     assert "note: the run has checkpoints, so its initial weights are not used" in messages
     ckpt_dir = run / "checkpoints"
@@ -246,7 +232,7 @@ def test_a_run_whose_checkpoints_are_all_unreadable_is_refused_untouched(tmp_pat
     history = (run / HISTORY_FILE).read_bytes()
     messages.clear()
     with pytest.raises(RuntimeError, match=f"no readable checkpoint in {ckpt_dir}; move it away"):
-        _tiny_trainer(ds, run, 8, messages).run()
+        tiny_trainer(ds, run, 8, log=messages.append).run()
     assert sum("is unreadable" in m for m in messages) == len(list(ckpt_dir.glob("ckpt-*.index")))
     assert {p.name: p.read_bytes() for p in ckpt_dir.iterdir() if p.is_file()} == before
     assert (run / HISTORY_FILE).read_bytes() == history
