@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
+import data_utils
 from cha_tf.run_config import HISTORY_FILE, read_jsonl
 from cha_tf.training import restore_latest
 from conftest import tiny_trainer
@@ -132,11 +133,6 @@ def test_restore_latest_without_a_readable_checkpoint_returns_none(tmp_path):
     assert len(notes) == 1 and "ckpt-1 is unreadable" in notes[0]
 
 
-def _evaluate(ds, predictor):
-    import data_utils
-    return data_utils.evaluate_with_validation(predictor, ds)
-
-
 def _steps(model_dir, name=HISTORY_FILE):
     return [r["step"] for r in read_jsonl(os.path.join(model_dir, name))]
 
@@ -162,7 +158,7 @@ def test_sigterm_during_the_catch_up_evaluation_stops_cleanly(tmp_path, syntheti
 
     def evaluate_then_signal(predictor):
         os.kill(os.getpid(), signal.SIGTERM)
-        return _evaluate(ds, predictor)
+        return data_utils.evaluate_with_validation(predictor, ds)
 
     messages.clear()
     # A handler of the test's own, so that a trainer which left SIGTERM to it
@@ -200,7 +196,7 @@ def test_a_caught_up_last_step_off_the_grid_is_evaluated_once(tmp_path, syntheti
 
     def evaluate_fn(predictor):
         calls.append(1)
-        return _evaluate(ds, predictor)
+        return data_utils.evaluate_with_validation(predictor, ds)
 
     tiny_trainer(ds, run, 3, evaluate_fn, log=messages.append).run()
     assert _steps(run) == [2, 3]
