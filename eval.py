@@ -4,6 +4,8 @@
   python eval.py --model_dir=RUN --data_dir=h3.6m.zip [--checkpoint=N] --protocol=256
   python eval.py --saved_model=EXPORT/1 --data_dir=h3.6m.zip --plot_dir=plots
   python eval.py --model_dir=RUN --data_dir=h3.6m.zip --validation=S11 --protocol=256
+  python eval.py --model_dir=RUN --data_dir=h3.6m.zip --validation=S11 --protocol=256 \
+      --checkpoint=1000-6000      # the mean of the weights of the steps evaluated in 1000-6000
 
 The dataset and statistics of a trained model come from its run directory
 (or the SavedModel's metadata); they are never recomputed from other data.
@@ -32,8 +34,10 @@ _BASELINE = flags.DEFINE_enum("baseline", None, ["zero_velocity"],
                               "Score a baseline instead of a model.")
 _MODEL_DIR = flags.DEFINE_string("model_dir", None, "A train.py run directory.")
 _CHECKPOINT = flags.DEFINE_string(
-    "checkpoint", None, "Step N of the run (default latest), or best_validation (the evaluated "
-    "step of lowest validation error of a run trained with --validation).")
+    "checkpoint", None, "Step N of the run (default latest), best_validation (the evaluated "
+    "step of lowest validation error of a run trained with --validation), or a comma list of "
+    "steps and A-B ranges (every evaluated step from A to B): the mean of their weights "
+    "(stochastic weight averaging) is scored, and written nowhere.")
 _PRECISION = flags.DEFINE_enum(
     "precision", None, ["float32", "mixed_bfloat16"],
     "Compute precision of --model_dir's model (default: the one it was trained or published "
@@ -80,6 +84,7 @@ def main(argv):
     from data_utils import report
 
     stats, predictor, model_name, dataset_name = None, None, None, _DATASET.value
+    averaged_steps = []  # --checkpoint=A,B,... or A-B: the steps whose weights are averaged
     if _MODEL_DIR.value or _SAVED_MODEL.value:
         from cha_tf.training import set_threads
         set_threads(workload="inference")  # before any TensorFlow work
@@ -88,14 +93,24 @@ def main(argv):
         from cha_tf.predictors import keras_predictor
         try:
             overrides = {"precision": _PRECISION.value} if _PRECISION.value else None
-            model, stats_dict, config, path = run_config.load_run(
-                _MODEL_DIR.value, _CHECKPOINT.value, model_overrides=overrides)
+            steps = run_config.named_steps(_MODEL_DIR.value, _CHECKPOINT.value) or []
+            if len(steps) > 1:  # a weight average, scored without writing it anywhere
+                from cha_tf.pretrained import average_checkpoints
+                model, stats_dict, config, paths = average_checkpoints(
+                    _MODEL_DIR.value, steps, model_overrides=overrides)
+                path, averaged_steps = paths[steps.index(max(steps))], steps
+            else:
+                model, stats_dict, config, path = run_config.load_run(
+                    _MODEL_DIR.value, steps[0] if steps else _CHECKPOINT.value,
+                    model_overrides=overrides)
         except (FileNotFoundError, ValueError) as e:
             raise app.UsageError(f"--model_dir={_MODEL_DIR.value}: {e}") from None
         trained_on = config["flags"]["dataset"]
         stats = data_utils.NormStats.from_dict(stats_dict)
         predictor = keras_predictor(model)
         source, dtype = os.path.basename(path), None
+        if averaged_steps:  # the steps themselves go into the JSON
+            source = f"mean of {len(steps)} checkpoints, steps {min(steps)} to {max(steps)}"
         if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
             origin_record = config["pretrained"].get("source") or {}
             origin = origin_record.get("checkpoint") or "weights"
@@ -159,6 +174,8 @@ def main(argv):
                       + ": this is not an error on unseen data", file=sys.stderr, flush=True)
     result, preds = data_utils.evaluate(predictor, dataset, model_name=model_name,
                                         return_predictions=True)
+    if averaged_steps:
+        result["averaged_steps"] = averaged_steps
     baselines = {}
     if not _BASELINE.value:
         zv = data_utils.evaluate(data_utils.zero_velocity_predictor, dataset,

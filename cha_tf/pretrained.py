@@ -4,6 +4,8 @@
       --output_dir=pretrained/h36m
   python -m cha_tf.pretrained --model_dir=runs/h36m_swa --checkpoint=2000,2500,3000 \\
       --output_dir=pretrained/h36m_swa      # the mean of three checkpoints' weights
+  python -m cha_tf.pretrained --model_dir=runs/h36m_swa --checkpoint=1000-6000 \\
+      --output_dir=pretrained/h36m_swa      # every evaluated step from 1000 to 6000
 
 A pretrained folder holds ``weights.npz`` (one float16 array per variable,
 keyed by its path inside the model), the run's ``config.json`` and
@@ -155,12 +157,10 @@ def main(argv):
     if not FLAGS.model_dir or not FLAGS.output_dir:
         raise app.UsageError("--model_dir and --output_dir are required")
     from cha_tf import run_config
-    steps = []
-    if "," in (FLAGS.checkpoint or ""):  # a list of steps; else a step, a path or None
-        try:
-            steps = run_config.parse_checkpoint_steps(FLAGS.checkpoint)
-        except ValueError as e:
-            raise app.UsageError(str(e)) from None
+    try:  # steps (N, A,B,..., A-B); else None: the latest, best_validation or a path
+        steps = run_config.named_steps(FLAGS.model_dir, FLAGS.checkpoint) or []
+    except ValueError as e:
+        raise app.UsageError(str(e)) from None
     if len(steps) > 1:
         try:
             model, stats, config, paths = average_checkpoints(FLAGS.model_dir, steps)
@@ -169,7 +169,7 @@ def main(argv):
         source = {"checkpoint": os.path.relpath(paths[steps.index(max(steps))]),
                   "averaged_checkpoints": [os.path.relpath(p) for p in paths],
                   "git_commit": config.get("git_commit")}
-        origin = f"the mean of {len(paths)} checkpoints (steps {FLAGS.checkpoint})"
+        origin = f"the mean of {len(paths)} checkpoints (--checkpoint={FLAGS.checkpoint})"
     else:
         try:
             model, stats, config, path = run_config.load_run(
@@ -189,8 +189,9 @@ if __name__ == "__main__":
     from absl import app, flags
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
     flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest), best_validation "
-                        "(a run trained with --validation), or a comma list of steps whose "
-                        "weights are averaged (stochastic weight averaging).")
+                        "(a run trained with --validation), or a comma list of steps and A-B "
+                        "ranges (every evaluated step from A to B) whose weights are averaged "
+                        "(stochastic weight averaging).")
     flags.DEFINE_string("output_dir", None, "The pretrained folder to create.")
     flags.DEFINE_enum("dtype", "float16", ["float16", "float32"], "Stored weight precision.")
     from cha_tf.model import PRECISIONS

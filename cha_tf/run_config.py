@@ -113,19 +113,71 @@ def checkpoint_step(path):
     return int(number) if tail.startswith("ckpt-") and number.isdigit() else None
 
 
-def parse_checkpoint_steps(spec):
-    """``--checkpoint``'s value -> list of step numbers: ``""``/None -> ``[]``,
-    ``"N"`` -> ``[N]``, ``"A,B,C"`` -> ``[A, B, C]`` (a list is averaged). A part
-    that is not a step number, or a step listed twice, is a ValueError naming it."""
-    parts = [p.strip() for p in (spec or "").split(",") if p.strip()]
-    for part in parts:
-        if not part.isdigit():
-            raise ValueError(f"--checkpoint={spec}: {part!r} is not a step number")
-    steps = [int(p) for p in parts]
+def _no_repeats(spec, steps):
     repeated = sorted({s for s in steps if steps.count(s) > 1})
     if repeated:
         raise ValueError(f"--checkpoint={spec}: steps {repeated} are listed more than once")
     return steps
+
+
+def _range_part(part):
+    """``"A-B"`` -> ``(A, B)``; anything else -> None."""
+    first, dash, last = part.partition("-")
+    return (int(first), int(last)) if dash and first.isdigit() and last.isdigit() else None
+
+
+def evaluated_steps(model_dir):
+    """Steps whose weights were kept when they were evaluated
+    (``checkpoints/evaluated/ckpt-N``), in order."""
+    import tensorflow as tf
+    folder = os.path.join(model_dir, "checkpoints", EVALUATED_DIR)
+    return sorted({checkpoint_step(index)
+                   for index in tf.io.gfile.glob(os.path.join(folder, "ckpt-*.index"))} - {None})
+
+
+def resolve_checkpoint_steps(model_dir, spec):
+    """``--checkpoint``'s value -> the step numbers it names in a run directory.
+
+    Comma-separated parts, in the order given: ``N`` (step N) and ``A-B`` (every
+    evaluated step from A to B inclusive, i.e. every ``checkpoints/evaluated/``
+    checkpoint in that span, in step order: the candidates of a weight average,
+    ``cha_tf.pretrained.average_checkpoints``); ``best_validation`` alone is the
+    evaluated step of lowest validation error. ``""``/None -> ``[]``. A range
+    that holds no evaluated step, ``A > B``, a step named twice or a part that
+    is none of these is a ValueError naming the part and what the run has.
+    """
+    if spec is not None and str(spec).strip() == BEST_VALIDATION:
+        return [best_validation_step(model_dir)[0]]
+    steps, evaluated = [], None
+    for part in [p.strip() for p in str(spec or "").split(",") if p.strip()]:
+        span = _range_part(part)
+        if part.isdigit():
+            steps.append(int(part))
+        elif span:
+            if span[0] > span[1]:
+                raise ValueError(f"--checkpoint={spec}: range {part!r} ends before it starts")
+            if evaluated is None:
+                evaluated = evaluated_steps(model_dir)
+            inside = [s for s in evaluated if span[0] <= s <= span[1]]
+            if not inside:
+                raise ValueError(
+                    f"--checkpoint={spec}: range {part!r} holds no evaluated step of "
+                    f"{model_dir} (evaluated steps with kept weights: {evaluated or 'none'})")
+            steps.extend(inside)
+        else:
+            raise ValueError(f"--checkpoint={spec}: {part!r} is neither a step number nor a "
+                             "range A-B of evaluated steps")
+    return _no_repeats(spec, steps)
+
+
+def named_steps(model_dir, spec):
+    """``resolve_checkpoint_steps`` when ``--checkpoint`` names steps (``N``,
+    ``A,B``, ``A-B``, or any comma list), else None: the latest checkpoint
+    (None), ``best_validation`` or a checkpoint path, for ``load_run``."""
+    text = str(spec or "").strip()
+    if "," in text or text.isdigit() or _range_part(text):
+        return resolve_checkpoint_steps(model_dir, text)
+    return None
 
 
 def iterations_before(config):

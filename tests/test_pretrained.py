@@ -132,7 +132,7 @@ def test_checkpoint_averaging_is_the_mean_of_the_weights(tiny_run, tmp_path):
     assert "mean of 2 checkpoints up to ckpt-12" in json.load(open(j))["model"]
 
     for bad, message in (("6,6", "more than once"), ("6,99", "available steps"),
-                         ("6,last", "is not a step number")):
+                         ("6,last", "is neither a step number nor a range")):
         target = str(tmp_path / f"bad_{bad.replace(',', '_')}")
         proc = run_script(["-m", "cha_tf.pretrained", f"--model_dir={tiny_run}",
                            f"--checkpoint={bad}", f"--output_dir={target}"], check=False)

@@ -53,6 +53,7 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     record = json.load(open(os.path.join(swa, "run.json")))
     assert record["iterations"] == record["iterations_this_run"] == 12
     assert [os.path.basename(p) for p in record["averaged_checkpoints"]] == ["ckpt-12", "ckpt-6"]
+    assert record["checkpoint_flag"] == "12,6"
     assert "mean of 2 checkpoints up to ckpt-12, float32" in record["model"]
     assert record["average_srnn8"] != json.load(open(os.path.join(out, "run.json")))["average_srnn8"]
     # Compared, an averaged folder is drawn as its model's point beside its curve.
@@ -69,6 +70,10 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     proc = run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={swa}",
                        "--checkpoint=6,7"], check=False)
     assert proc.returncode != 0 and "available steps" in proc.stderr
+    proc = run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={swa}",
+                       "--checkpoint=1-11,12"], check=False)  # tiny_run evaluated step 12 only
+    assert proc.returncode != 0 and "range '1-11' holds no evaluated step" in proc.stderr
+    assert json.load(open(os.path.join(swa, "run.json"))) == record  # left as it was
 
 
 def test_warm_started_runs_are_drawn_from_their_source_step(tmp_path):

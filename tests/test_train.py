@@ -338,6 +338,25 @@ def test_evaluated_steps_stay_loadable_beyond_the_recent_checkpoints(tmp_path):
     bad = run_script(["eval.py", f"--model_dir={d}", "--checkpoint=3"], check=False)
     assert bad.returncode != 0 and "available steps: [2, 4, 5, 6, 7, 8]" in bad.stderr
     assert "Traceback" not in bad.stderr
+    # A range names the evaluated steps in it (not the recent ckpt-5): eval.py scores
+    # the mean of their weights as the pretrained folder of the same average does.
+    assert run_config.resolve_checkpoint_steps(d, "2-6") == [2, 4, 6]
+    folder, by_range = str(tmp_path / "mean_2_6"), str(tmp_path / "range.json")
+    run_script(["-m", "cha_tf.pretrained", f"--model_dir={d}", "--checkpoint=2-6",
+                f"--output_dir={folder}", "--dtype=float32"])
+    averaged = run_config.read_run_config(folder)["pretrained"]["source"]["averaged_checkpoints"]
+    assert [os.path.basename(p) for p in averaged] == ["ckpt-2", "ckpt-4", "ckpt-6"]
+    run_script(["eval.py", f"--model_dir={d}", "--checkpoint=2-6", f"--output_json={by_range}"])
+    run_script(["eval.py", f"--model_dir={folder}", f"--output_json={out}"])
+    mean = json.load(open(by_range))
+    assert mean["averaged_steps"] == [2, 4, 6]
+    assert "mean of 3 checkpoints, steps 2 to 6" in mean["model"]
+    np.testing.assert_allclose(mean["average"]["mean"], json.load(open(out))["average"]["mean"],
+                               atol=1e-6)
+    assert not np.allclose(mean["average"]["mean"], history[6]["average"]["mean"], atol=1e-4)
+    bad = run_script(["eval.py", f"--model_dir={d}", "--checkpoint=5-5"], check=False)
+    assert bad.returncode != 0 and "holds no evaluated step" in bad.stderr
+    assert "evaluated steps with kept weights: [2, 4, 6, 8]" in bad.stderr
     # --keep_evaluated=false keeps only the recent checkpoints.
     d2 = str(tmp_path / "run2")
     run_script(["train.py"] + TINY + [f"--model_dir={d2}", "--iterations=2", "--eval_every=2",
@@ -552,6 +571,35 @@ def test_training_files_follow_warm_starts(tmp_path):
     c = run("c", ["S7/w.txt"], source="gone")
     assert run_config.training_files(c) == (["S7/w.txt"], False)
     assert run_config.training_files({"train_files": ["S8/v.txt"]}) == (["S8/v.txt"], True)
+
+
+def test_checkpoint_ranges_name_the_evaluated_steps(tmp_path):
+    """--checkpoint parts: N, A-B (the evaluated steps inside, in order) and
+    best_validation alone; errors name the part at fault and what the run has."""
+    from cha_tf import run_config
+    d = str(tmp_path)
+    for folder, steps in (("checkpoints", (40, 45, 50)),
+                          ("checkpoints/evaluated", (10, 20, 30, 40, 50))):
+        os.makedirs(os.path.join(d, folder), exist_ok=True)
+        for step in steps:
+            open(os.path.join(d, folder, f"ckpt-{step}.index"), "w").close()
+    assert run_config.evaluated_steps(d) == [10, 20, 30, 40, 50]
+    assert run_config.resolve_checkpoint_steps(d, "20-45") == [20, 30, 40]
+    assert run_config.resolve_checkpoint_steps(d, "45, 10-20") == [45, 10, 20]
+    assert run_config.resolve_checkpoint_steps(d, "") == []
+    assert run_config.named_steps(d, "30-30") == [30]
+    assert run_config.named_steps(d, "7") == [7]  # whether it exists: checkpoint_path's error
+    for spec in (None, "", "best_validation", os.path.join(d, "checkpoints", "ckpt-45")):
+        assert run_config.named_steps(d, spec) is None
+    for spec, message in (("11-19", "range '11-19' holds no evaluated step"),
+                          ("30-20", "range '30-20' ends before it starts"),
+                          ("10-30,20", r"steps \[20\] are listed more than once"),
+                          ("10,last", "'last' is neither a step number nor a range"),
+                          ("10,-5", "'-5' is neither")):
+        with pytest.raises(ValueError, match=message):
+            run_config.resolve_checkpoint_steps(d, spec)
+    with pytest.raises(ValueError, match=r"kept weights: \[10, 20, 30, 40, 50\]"):
+        run_config.named_steps(d, "51-99")
 
 
 def test_best_validation_step_reads_the_history(tmp_path):

@@ -1,7 +1,7 @@
 """Publish a training run: evaluation under both protocols, curves and a run record.
 
   python tools/publish_run.py --model_dir=runs/h36m_paper --data_dir=/data/h3.6m.zip \\
-      --output_dir=results/h36m_paper_settings [--checkpoint=N or A,B,...] \\
+      --output_dir=results/h36m_paper_settings [--checkpoint=N, A,B,... or A-B] \\
       [--pretrained_dir=pretrained/h36m] \\
       [--compare=runs/other_run,results/published_folder] [--plot_actions=walking]
 
@@ -45,8 +45,9 @@ _OUTPUT_DIR = flags.DEFINE_string("output_dir", None, "The results folder to (re
 _CHECKPOINT = flags.DEFINE_string(
     "checkpoint", None, "Step of the run (default: latest), best_validation (the evaluated "
     "step of lowest validation error, for runs trained with --validation), or a comma list of "
-    "steps whose weights are averaged and published (stochastic weight averaging; the curves "
-    "and iteration count run to the last step).")
+    "steps and A-B ranges (every evaluated step from A to B) whose weights are averaged and "
+    "published (stochastic weight averaging; the curves and iteration count run to the last "
+    "step).")
 _PRETRAINED_DIR = flags.DEFINE_string(
     "pretrained_dir", None, "Also write the checkpoint as a pretrained folder here and publish "
     "the numbers of those (float16) weights.")
@@ -163,7 +164,7 @@ def main(argv):
                          "validation_mean_error": score}
             print(f"--checkpoint={_CHECKPOINT.value}: step {best} (mean validation error "
                   f"{score:.4f}, {holdout} held out)", flush=True)
-        steps = run_config.parse_checkpoint_steps(checkpoint_spec)
+        steps = run_config.resolve_checkpoint_steps(model_dir, checkpoint_spec)
         paths = [run_config.checkpoint_path(model_dir, s) for s in steps]
     except (ValueError, FileNotFoundError) as e:
         raise app.UsageError(str(e)) from None
@@ -178,7 +179,7 @@ def main(argv):
         step = str(run_config.checkpoint_step(ckpt_path))
     source, created, scratch = model_dir, None, None
     precision = [f"--precision={_PRECISION.value}"] if _PRECISION.value else []
-    checkpoint_arg = checkpoint_spec if averaged else step
+    checkpoint_arg = ",".join(map(str, steps)) if averaged else step
     if _PRETRAINED_DIR.value:
         _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
               f"--checkpoint={checkpoint_arg}", f"--output_dir={_PRETRAINED_DIR.value}"]
@@ -225,6 +226,7 @@ def main(argv):
             "init_from": config.get("init_from"),
             "checkpoint": os.path.relpath(ckpt_path, ROOT),
             "averaged_checkpoints": averaged or None,
+            "checkpoint_flag": _CHECKPOINT.value,
             "checkpoint_selection": selection,
             "iterations": run_config.total_iterations(config, ckpt_path),
             "iterations_this_run": int(step),
