@@ -175,9 +175,13 @@ def named_steps(model_dir, spec):
     ``A,B``, ``A-B``, or any comma list), else None: the latest checkpoint
     (None), ``best_validation`` or a checkpoint path, for ``load_run``."""
     text = str(spec or "").strip()
-    if "," in text or text.isdigit() or _range_part(text):
-        return resolve_checkpoint_steps(model_dir, text)
-    return None
+    if not ("," in text or text.isdigit() or _range_part(text)):
+        return None
+    from cha_tf import pretrained
+    if pretrained.is_pretrained(model_dir):
+        raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); "
+                         f"--checkpoint={text} does not apply")
+    return resolve_checkpoint_steps(model_dir, text)
 
 
 def iterations_before(config):
