@@ -183,8 +183,11 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     if not FLAGS.model_dir or not FLAGS.export_dir:
         raise app.UsageError("--model_dir and --export_dir are required")
-    path = export_run(FLAGS.model_dir, FLAGS.export_dir, FLAGS.version, FLAGS.checkpoint,
-                      FLAGS.precision, FLAGS.jit_compile)
+    try:
+        path = export_run(FLAGS.model_dir, FLAGS.export_dir, FLAGS.version, FLAGS.checkpoint,
+                          FLAGS.precision, FLAGS.jit_compile)
+    except (FileNotFoundError, FileExistsError, ValueError) as e:
+        raise app.UsageError(f"--model_dir={FLAGS.model_dir}: {e}") from None
     print(f"exported {path}")
     return 0
 

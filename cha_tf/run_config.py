@@ -16,6 +16,7 @@ import warnings
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
            "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "BEST_VALIDATION",
            "validation_history", "best_validation_step", "resolve_checkpoint_spec",
+           "evaluated_steps", "resolve_checkpoint_steps", "named_steps",
            "training_files", "trained_on", "read_jsonl", "append_jsonl", "HISTORY_FILE"]
 
 CONFIG_FILE = "config.json"
@@ -363,7 +364,8 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         (``cha_tf.pretrained``).
       checkpoint: a step number (``ckpt-N``), ``"best_validation"`` (the
         evaluated step of lowest validation error), a checkpoint path, or None
-        for the latest.
+        for the latest. Several steps (a weight average) are refused here:
+        ``cha_tf.pretrained.average_checkpoints``.
       model_overrides: CHA arguments that change how, not what, it computes
         (``precision``, ``reuse_convolutions``, ``rollout``, ``implementations``,
         ``inference_implementations``).
@@ -395,6 +397,14 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         return model, stats, config, path
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     checkpoint = resolve_checkpoint_spec(model_dir, checkpoint)
+    steps = named_steps(model_dir, checkpoint) or []
+    if len(steps) > 1:
+        raise ValueError(
+            f"--checkpoint={checkpoint} names {len(steps)} steps, a weight average: score it "
+            f"with eval.py --checkpoint={checkpoint}, or write it with python -m "
+            f"cha_tf.pretrained --checkpoint={checkpoint} --output_dir=DIR and use DIR")
+    if steps:
+        checkpoint = steps[0]  # "N", or a range A-B that holds one evaluated step
     if checkpoint is None:
         path = tf.train.latest_checkpoint(ckpt_dir)
         if path is None:

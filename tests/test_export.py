@@ -73,6 +73,12 @@ def test_export_serves_raw_frames_like_the_keras_model(tiny_run, tmp_path):
     proc = run_script(["-m", "cha_tf.export", f"--model_dir={tiny_run}", f"--export_dir={base}",
                        "--version=1"], check=False)
     assert proc.returncode != 0 and "already exists" in proc.stderr
+    # A weight average is not one checkpoint: the message says how to export one.
+    proc = run_script(["-m", "cha_tf.export", f"--model_dir={tiny_run}", f"--export_dir={base}",
+                       "--checkpoint=6,12"], check=False)
+    assert proc.returncode != 0 and "names 2 steps, a weight average" in proc.stderr
+    assert "cha_tf.pretrained --checkpoint=6,12" in proc.stderr and "Traceback" not in proc.stderr
+    assert sorted(os.listdir(base)) == ["1", "2"]
     assert os.path.getmtime(os.path.join(path, "saved_model.pb")) == before
 
     cli = shutil.which("saved_model_cli") or os.path.join(os.path.dirname(sys.executable), "saved_model_cli")

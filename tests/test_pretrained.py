@@ -142,3 +142,7 @@ def test_checkpoint_averaging_is_the_mean_of_the_weights(tiny_run, tmp_path):
         pretrained.average_checkpoints(out, [6, 12])
     with pytest.raises(ValueError, match="at least two"):
         pretrained.average_checkpoints(tiny_run, [6])
+    # load_run serves one checkpoint: a list is refused, a range of one step is that step.
+    with pytest.raises(ValueError, match="names 2 steps, a weight average"):
+        run_config.load_run(tiny_run, "6,12")
+    assert run_config.load_run(tiny_run, "7-12")[3].endswith("ckpt-12")
