@@ -602,6 +602,11 @@ def test_checkpoint_ranges_name_the_evaluated_steps(tmp_path):
             run_config.resolve_checkpoint_steps(d, spec)
     with pytest.raises(ValueError, match=r"kept weights: \[10, 20, 30, 40, 50\]"):
         run_config.named_steps(d, "51-99")
+    with open(os.path.join(d, run_config.HISTORY_FILE), "w") as f:
+        for step, error in ((10, 1.2), (20, 0.9), (30, 1.1)):
+            f.write(json.dumps({"step": step, "validation": {
+                "holdout": "S11", "average": {"mean": [error, error]}}}) + "\n")
+    assert run_config.resolve_checkpoint_steps(d, "best_validation") == [20]
 
 
 def test_best_validation_step_reads_the_history(tmp_path):
