@@ -127,13 +127,17 @@ def _range_part(part):
     return (int(first), int(last)) if dash and first.isdigit() and last.isdigit() else None
 
 
+def _steps_in(folder):
+    """The steps of the ``ckpt-N`` checkpoints in ``folder``."""
+    import tensorflow as tf
+    return {checkpoint_step(index)
+            for index in tf.io.gfile.glob(os.path.join(folder, "ckpt-*.index"))} - {None}
+
+
 def evaluated_steps(model_dir):
     """Steps whose weights were kept when they were evaluated
     (``checkpoints/evaluated/ckpt-N``), in order."""
-    import tensorflow as tf
-    folder = os.path.join(model_dir, "checkpoints", EVALUATED_DIR)
-    return sorted({checkpoint_step(index)
-                   for index in tf.io.gfile.glob(os.path.join(folder, "ckpt-*.index"))} - {None})
+    return sorted(_steps_in(os.path.join(model_dir, "checkpoints", EVALUATED_DIR)))
 
 
 def resolve_checkpoint_steps(model_dir, spec):
@@ -214,13 +218,8 @@ def total_iterations(config, checkpoint):
 
 def available_steps(model_dir):
     """Steps with a readable checkpoint: the recent ones and every evaluated one."""
-    import tensorflow as tf
     ckpt_dir = os.path.join(model_dir, "checkpoints")
-    steps = set()
-    for folder in (ckpt_dir, os.path.join(ckpt_dir, EVALUATED_DIR)):
-        steps.update(checkpoint_step(index)
-                     for index in tf.io.gfile.glob(os.path.join(folder, "ckpt-*.index")))
-    return sorted(steps - {None})
+    return sorted(_steps_in(ckpt_dir) | _steps_in(os.path.join(ckpt_dir, EVALUATED_DIR)))
 
 
 def training_files(config):
