@@ -90,27 +90,23 @@ def main(argv):
         set_threads(workload="inference")  # before any TensorFlow work
     if _MODEL_DIR.value:
         from cha_tf import run_config
+        from cha_tf.pretrained import load_checkpoints
         from cha_tf.predictors import keras_predictor
         try:
             overrides = {"precision": _PRECISION.value} if _PRECISION.value else None
-            steps = run_config.named_steps(_MODEL_DIR.value, _CHECKPOINT.value) or []
-            if len(steps) > 1:  # a weight average, scored without writing it anywhere
-                from cha_tf.pretrained import average_checkpoints
-                model, stats_dict, config, paths = average_checkpoints(
-                    _MODEL_DIR.value, steps, model_overrides=overrides)
-                path, averaged_steps = paths[steps.index(max(steps))], steps
-            else:
-                model, stats_dict, config, path = run_config.load_run(
-                    _MODEL_DIR.value, steps[0] if steps else _CHECKPOINT.value,
-                    model_overrides=overrides)
+            model, stats_dict, config, paths = load_checkpoints(
+                _MODEL_DIR.value, _CHECKPOINT.value, model_overrides=overrides)
         except (FileNotFoundError, ValueError) as e:
             raise app.UsageError(f"--model_dir={_MODEL_DIR.value}: {e}") from None
         trained_on = config["flags"]["dataset"]
         stats = data_utils.NormStats.from_dict(stats_dict)
         predictor = keras_predictor(model)
+        path = max(paths, key=run_config.checkpoint_step)  # the last, if averaged
         source, dtype = os.path.basename(path), None
-        if averaged_steps:  # the steps themselves go into the JSON
-            source = f"mean of {len(steps)} checkpoints, steps {min(steps)} to {max(steps)}"
+        if len(paths) > 1:  # the steps themselves go into the JSON
+            averaged_steps = [run_config.checkpoint_step(p) for p in paths]
+            source = (f"mean of {len(paths)} checkpoints, steps {min(averaged_steps)} to "
+                      f"{max(averaged_steps)}")
         if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
             origin_record = config["pretrained"].get("source") or {}
             origin = origin_record.get("checkpoint") or "weights"

@@ -23,7 +23,7 @@ import tempfile
 import numpy as np
 
 __all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights", "assign_weights",
-           "weight_key", "average_checkpoints"]
+           "weight_key", "average_checkpoints", "load_checkpoints"]
 
 WEIGHTS_FILE = "weights.npz"
 
@@ -150,34 +150,42 @@ def average_checkpoints(model_dir, steps, model_overrides=None):
     return model, stats, config, paths
 
 
+def load_checkpoints(model_dir, checkpoint=None, model_overrides=None):
+    """``run_config.load_run``, or ``average_checkpoints`` when ``checkpoint``
+    names several steps (``"A,B"``, ``"A-B"``: ``run_config.named_steps``).
+
+    Returns ``(model, stats_dict, config, paths)``: the one checkpoint loaded,
+    or the averaged ones in the order named.
+    """
+    from cha_tf import run_config
+    steps = run_config.named_steps(model_dir, checkpoint) or []
+    if len(steps) > 1:
+        return average_checkpoints(model_dir, steps, model_overrides)
+    model, stats, config, path = run_config.load_run(
+        model_dir, steps[0] if steps else checkpoint, model_overrides)
+    return model, stats, config, [path]
+
+
 def main(argv):
     from absl import app
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     if not FLAGS.model_dir or not FLAGS.output_dir:
         raise app.UsageError("--model_dir and --output_dir are required")
-    from cha_tf import run_config
-    try:  # steps (N, A,B,..., A-B); else None: the latest, best_validation or a path
-        steps = run_config.named_steps(FLAGS.model_dir, FLAGS.checkpoint) or []
-    except ValueError as e:
-        raise app.UsageError(str(e)) from None
-    if len(steps) > 1:
-        try:
-            model, stats, config, paths = average_checkpoints(FLAGS.model_dir, steps)
-        except (FileNotFoundError, ValueError) as e:
-            raise app.UsageError(f"--checkpoint={FLAGS.checkpoint}: {e}") from None
-        source = {"checkpoint": os.path.relpath(paths[steps.index(max(steps))]),
+    try:
+        model, stats, config, paths = load_checkpoints(FLAGS.model_dir, FLAGS.checkpoint)
+    except (FileNotFoundError, ValueError) as e:
+        raise app.UsageError(f"--model_dir={FLAGS.model_dir}: {e}") from None
+    if len(paths) > 1:
+        from cha_tf.run_config import checkpoint_step
+        last = max(paths, key=checkpoint_step)
+        source = {"checkpoint": os.path.relpath(last),
                   "averaged_checkpoints": [os.path.relpath(p) for p in paths],
                   "git_commit": config.get("git_commit")}
         origin = f"the mean of {len(paths)} checkpoints (--checkpoint={FLAGS.checkpoint})"
     else:
-        try:
-            model, stats, config, path = run_config.load_run(
-                FLAGS.model_dir, steps[0] if steps else FLAGS.checkpoint)
-        except (FileNotFoundError, ValueError) as e:
-            raise app.UsageError(f"--model_dir={FLAGS.model_dir}: {e}") from None
-        source = {"checkpoint": os.path.relpath(path), "git_commit": config.get("git_commit")}
-        origin = path
+        source = {"checkpoint": os.path.relpath(paths[0]), "git_commit": config.get("git_commit")}
+        origin = paths[0]
     out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype, source=source,
                           precision=FLAGS.precision)
     size = os.path.getsize(os.path.join(out, WEIGHTS_FILE)) / 2 ** 20
