@@ -168,7 +168,7 @@ def main(argv):
         paths = [run_config.checkpoint_path(model_dir, s) for s in steps]
     except (ValueError, FileNotFoundError) as e:
         raise app.UsageError(str(e)) from None
-    averaged = [os.path.relpath(p, ROOT) for p in paths] if len(steps) > 1 else []
+    averaged = [_project_path(p) for p in paths] if len(steps) > 1 else []
     if steps:
         step = str(max(steps))
         ckpt_path = paths[steps.index(max(steps))]
@@ -224,7 +224,7 @@ def main(argv):
             "git_dirty": config.get("git_dirty"),
             "starts": config.get("starts"),
             "init_from": config.get("init_from"),
-            "checkpoint": os.path.relpath(ckpt_path, ROOT),
+            "checkpoint": _project_path(ckpt_path),
             "averaged_checkpoints": averaged or None,
             "checkpoint_flag": _CHECKPOINT.value,
             "checkpoint_selection": selection,
