@@ -22,8 +22,7 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     assert record["iterations"] == record["iterations_this_run"] == 6
     assert record["published_from"] == f"{os.path.abspath(pre)} (outside the project)"
     # A run outside the project is named by its absolute path, not by "../".
-    assert record["checkpoint"] == (f"{os.path.join(os.path.abspath(tiny_run), 'checkpoints')}"
-                                    f"{os.sep}ckpt-6 (outside the project)")
+    assert record["checkpoint"] == os.path.join(os.path.abspath(tiny_run), "checkpoints", "ckpt-6")
     assert "float16" in record["model"] and len(record["average_srnn8"]) == 8
     assert record["init_from"] is None and record["command"].startswith("train.py")
     assert record["eval_precision"] == "float32"  # the run's own
@@ -55,8 +54,8 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
                 "--checkpoint=12,6"])
     record = json.load(open(os.path.join(swa, "run.json")))
     assert record["iterations"] == record["iterations_this_run"] == 12
-    assert [os.path.basename(p.removesuffix(" (outside the project)"))
-            for p in record["averaged_checkpoints"]] == ["ckpt-12", "ckpt-6"]
+    assert [os.path.basename(p) for p in record["averaged_checkpoints"]] == ["ckpt-12", "ckpt-6"]
+    assert all(os.path.isabs(p) for p in record["averaged_checkpoints"])
     assert record["checkpoint_flag"] == "12,6"
     assert "mean of 2 checkpoints up to ckpt-12, float32" in record["model"]
     assert record["average_srnn8"] != json.load(open(os.path.join(out, "run.json")))["average_srnn8"]

@@ -70,6 +70,14 @@ def _project_path(path):
     return relative
 
 
+def _record_path(path):
+    """``path`` for run.json's path fields: relative to the project, absolute when outside it."""
+    relative = os.path.relpath(path, ROOT)
+    if relative == os.pardir or relative.startswith(os.pardir + os.sep):
+        return os.path.abspath(path)
+    return relative
+
+
 def _run(args):
     print("+", " ".join(args), flush=True)
     proc = subprocess.run([sys.executable] + args, cwd=ROOT, capture_output=True, text=True)
@@ -168,7 +176,7 @@ def main(argv):
         paths = [run_config.checkpoint_path(model_dir, s) for s in steps]
     except (ValueError, FileNotFoundError) as e:
         raise app.UsageError(str(e)) from None
-    averaged = [_project_path(p) for p in paths] if len(steps) > 1 else []
+    averaged = [_record_path(p) for p in paths] if len(steps) > 1 else []
     if steps:
         step = str(max(steps))
         ckpt_path = paths[steps.index(max(steps))]
@@ -224,7 +232,7 @@ def main(argv):
             "git_dirty": config.get("git_dirty"),
             "starts": config.get("starts"),
             "init_from": config.get("init_from"),
-            "checkpoint": _project_path(ckpt_path),
+            "checkpoint": _record_path(ckpt_path),
             "averaged_checkpoints": averaged or None,
             "checkpoint_flag": _CHECKPOINT.value,
             "checkpoint_selection": selection,
