@@ -62,20 +62,18 @@ _PRECISION = flags.DEFINE_enum(
 _PAUSE_S = 600
 
 
-def _project_path(path):
-    """``path`` relative to the project, or absolute (and said to be) when outside it."""
-    relative = os.path.relpath(path, ROOT)
-    if relative == os.pardir or relative.startswith(os.pardir + os.sep):
-        return f"{os.path.abspath(path)} (outside the project)"
-    return relative
-
-
 def _record_path(path):
     """``path`` for run.json's path fields: relative to the project, absolute when outside it."""
     relative = os.path.relpath(path, ROOT)
     if relative == os.pardir or relative.startswith(os.pardir + os.sep):
         return os.path.abspath(path)
     return relative
+
+
+def _project_path(path):
+    """``_record_path(path)``, saying so when it is outside the project."""
+    recorded = _record_path(path)
+    return f"{recorded} (outside the project)" if os.path.isabs(recorded) else recorded
 
 
 def _run(args):
