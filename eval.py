@@ -101,7 +101,7 @@ def main(argv):
         trained_on = config["flags"]["dataset"]
         stats = data_utils.NormStats.from_dict(stats_dict)
         predictor = keras_predictor(model)
-        path = max(paths, key=run_config.checkpoint_step)  # the last, if averaged
+        path = run_config.last_checkpoint(paths)  # the last, if averaged
         source, dtype = os.path.basename(path), None
         if len(paths) > 1:  # the steps themselves go into the JSON
             averaged_steps = [run_config.checkpoint_step(p) for p in paths]

@@ -245,7 +245,8 @@ def main(argv):
         tf.config.experimental.enable_op_determinism()
 
     model_dir = os.path.abspath(_MODEL_DIR.value)
-    flag_values = {f.name: f.value for f in FLAGS.get_key_flags_for_module(sys.argv[0])}
+    # This module's flags, whether it runs as a script or main() is called from Python.
+    flag_values = {f.name: f.value for f in FLAGS.get_key_flags_for_module(sys.modules[__name__])}
     lr_schedule = run_config.lr_schedule_record(flag_values)
     config_path = os.path.join(model_dir, run_config.CONFIG_FILE)
     stats_path = os.path.join(model_dir, run_config.STATS_FILE)

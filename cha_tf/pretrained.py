@@ -176,15 +176,14 @@ def main(argv):
         model, stats, config, paths = load_checkpoints(FLAGS.model_dir, FLAGS.checkpoint)
     except (FileNotFoundError, ValueError) as e:
         raise app.UsageError(f"--model_dir={FLAGS.model_dir}: {e}") from None
+    from cha_tf.run_config import last_checkpoint, record_path
     if len(paths) > 1:
-        from cha_tf.run_config import checkpoint_step
-        last = max(paths, key=checkpoint_step)
-        source = {"checkpoint": os.path.relpath(last),
-                  "averaged_checkpoints": [os.path.relpath(p) for p in paths],
+        source = {"checkpoint": record_path(last_checkpoint(paths)),
+                  "averaged_checkpoints": [record_path(p) for p in paths],
                   "git_commit": config.get("git_commit")}
         origin = f"the mean of {len(paths)} checkpoints (--checkpoint={FLAGS.checkpoint})"
     else:
-        source = {"checkpoint": os.path.relpath(paths[0]), "git_commit": config.get("git_commit")}
+        source = {"checkpoint": record_path(paths[0]), "git_commit": config.get("git_commit")}
         origin = paths[0]
     out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype, source=source,
                           precision=FLAGS.precision)

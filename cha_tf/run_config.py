@@ -16,7 +16,8 @@ import warnings
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
            "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "BEST_VALIDATION",
            "validation_history", "best_validation_step", "resolve_checkpoint_spec",
-           "evaluated_steps", "resolve_checkpoint_steps", "named_steps",
+           "evaluated_steps", "resolve_checkpoint_steps", "named_steps", "last_checkpoint",
+           "record_path",
            "training_files", "trained_on", "read_jsonl", "append_jsonl", "HISTORY_FILE"]
 
 CONFIG_FILE = "config.json"
@@ -112,6 +113,24 @@ def checkpoint_step(path):
         tail = tail[:-len(".index")]
     number = tail[len("ckpt-"):]
     return int(number) if tail.startswith("ckpt-") and number.isdigit() else None
+
+
+def last_checkpoint(paths):
+    """The checkpoint of highest step among ``paths`` (the one an average ends at)."""
+    if not paths:
+        raise ValueError("no checkpoint paths given")
+    return max(paths, key=lambda p: checkpoint_step(p) or -1)
+
+
+def record_path(path, root=None):
+    """``path`` as a record (``run.json``, a pretrained folder's ``source``) should
+    hold it: relative to ``root`` (default: the working directory) when inside it,
+    else absolute, so that a run kept elsewhere is not written as ``../..``."""
+    root = os.path.abspath(root or os.getcwd())
+    relative = os.path.relpath(os.path.abspath(path), root)
+    if relative == os.pardir or relative.startswith(os.pardir + os.sep):
+        return os.path.abspath(path)
+    return relative
 
 
 def _no_repeats(spec, steps):

@@ -199,11 +199,16 @@ def plot_training_curves(path, runs, horizons_ms=(80, 400, 1000), zero_velocity=
     ax_err.set_ylabel("average Euler-angle error")
     for ax in (ax_loss, ax_err):
         ax.grid(alpha=0.3)
-    ax_loss.legend(fontsize=7)
-    # Below the axes: inside, the error legend hid the curves it sat on.
-    ax_err.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
+    ax_loss.legend(fontsize=7, loc="upper right")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
+    # The error legend hangs below the whole figure, after the layout, and the
+    # saved image grows to hold it: inside the axes it hid the curves, and as
+    # part of the layout it squashed the panels when several runs were compared.
+    handles, labels = ax_err.get_legend_handles_labels()
+    if labels:
+        fig.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                   ncol=2, frameon=False)
     fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
     return path

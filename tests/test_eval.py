@@ -230,7 +230,7 @@ def test_zero_velocity_cmu(cmu_zip, tmp_path):
     assert all(0.1 < e["mean"][0] < 1.0 for e in r["actions"].values())
 
 
-def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path):
+def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path, monkeypatch):
     from data_utils.plots import plot_training_curves
     metrics = [json.loads(l) for l in open(os.path.join(tiny_run, "metrics.jsonl"))]
     history = [json.loads(l) for l in open(os.path.join(tiny_run, "eval_history.jsonl"))]
@@ -260,6 +260,18 @@ def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path):
                          smooth=2)
     drawn = matplotlib.image.imread(with_validation)
     assert drawn.shape != image.shape or (drawn != image).any()
+    # Three compared runs: the legend's own row grows with its entries, so the
+    # figure gets taller instead of the panels getting squashed under it.
+    from data_utils import plots
+    figures = []
+    monkeypatch.setattr(plots.plt, "close", figures.append)
+    for runs in ({"a": (metrics, validated)},
+                 {name: (metrics, validated) for name in ("a", "b", "c")}):
+        plot_training_curves(str(tmp_path / f"{len(runs)}.png"), runs, zero_velocity=zv, smooth=2)
+    one, three = [f.axes[1].get_position().height * f.get_figheight() for f in figures]
+    assert abs(three - one) < 0.02 * one  # the error panel keeps its height (inches)
+    heights = [matplotlib.image.imread(str(tmp_path / f"{n}.png")).shape[0] for n in (1, 3)]
+    assert heights[1] > heights[0] + 40  # the image grew to hold the longer legend
     with pytest.raises(ValueError, match="point 'mean' has no 80 ms horizon"):
         plot_training_curves(str(tmp_path / "z.png"), {"tiny": (metrics, history)},
                              points={"mean": (1, [160], [0.3])})

@@ -8,6 +8,22 @@ import pytest
 from conftest import ROOT, run_script
 
 
+def test_record_path_and_last_checkpoint(tmp_path, monkeypatch):
+    """Records name a path inside the working directory relatively, one outside
+    it absolutely; the last checkpoint of an average is the highest step, not the last named."""
+    from cha_tf import run_config
+    monkeypatch.chdir(tmp_path)
+    assert run_config.record_path(str(tmp_path / "runs" / "a")) == os.path.join("runs", "a")
+    assert run_config.record_path("runs/a") == os.path.join("runs", "a")
+    outside = os.path.dirname(str(tmp_path))
+    assert run_config.record_path(os.path.join(outside, "b")) == os.path.join(outside, "b")
+    assert run_config.record_path(outside) == outside  # ".." itself
+    assert run_config.record_path(outside, root=outside) == "."
+    assert run_config.last_checkpoint(["r/ckpt-12", "r/ckpt-6", "r/ckpt-100"]) == "r/ckpt-100"
+    with pytest.raises(ValueError, match="no checkpoint"):
+        run_config.last_checkpoint([])
+
+
 def test_pretrained_round_trip_and_refusals(tiny_run, tmp_path):
     from cha_tf import pretrained, run_config
     from cha_tf.predictors import keras_predictor
@@ -123,7 +139,10 @@ def test_checkpoint_averaging_is_the_mean_of_the_weights(tiny_run, tmp_path):
     config = run_config.read_run_config(out)
     source = config["pretrained"]["source"]
     assert [os.path.basename(p) for p in source["averaged_checkpoints"]] == ["ckpt-6", "ckpt-12"]
-    assert os.path.basename(source["checkpoint"]) == "ckpt-12"
+    # The run is outside the working directory: recorded by absolute path, not "../".
+    assert source["checkpoint"] == run_config.checkpoint_path(os.path.abspath(tiny_run), 12)
+    assert all(p.startswith(os.path.abspath(tiny_run) + os.sep)
+               for p in source["averaged_checkpoints"])
     with np.load(os.path.join(out, pretrained.WEIGHTS_FILE)) as data:
         for k, value in want.items():
             np.testing.assert_allclose(data[k], value, rtol=1e-6, atol=1e-7)

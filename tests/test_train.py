@@ -76,6 +76,20 @@ def test_short_run_writes_checkpoint_events_and_run_record(tmp_path):
     assert "resumed from" in again and "nothing to do" in again
 
 
+def test_main_called_from_python_records_the_same_flags(tmp_path):
+    """train.main run from another program (sys.argv[0] is not train.py) still
+    reads and records train.py's own flags."""
+    d = str(tmp_path / "run")
+    args = TINY + [f"--model_dir={d}", "--iterations=2", "--lr=2e-4"]
+    code = ("import sys; from absl import app; import train; "
+            f"app.run(train.main, argv=['train.py'] + {args!r})")
+    out = run_script(["-c", code]).stdout
+    assert "finished: complete at step 2" in out
+    cfg = json.load(open(os.path.join(d, "config.json")))
+    assert cfg["flags"]["lr"] == 2e-4 and cfg["flags"]["iterations"] == 2
+    assert cfg["flags"]["dataset"] == "synthetic" and cfg["model"]["filters"] == [4, 8, 8]
+
+
 def test_sigkill_resume_loses_at_most_checkpoint_every(tmp_path):
     d = str(tmp_path / "run")
     args = [f"--model_dir={d}", "--iterations=40", "--checkpoint_every=5"] + TINY

@@ -64,10 +64,7 @@ _PAUSE_S = 600
 
 def _record_path(path):
     """``path`` for run.json's path fields: relative to the project, absolute when outside it."""
-    relative = os.path.relpath(path, ROOT)
-    if relative == os.pardir or relative.startswith(os.pardir + os.sep):
-        return os.path.abspath(path)
-    return relative
+    return run_config.record_path(path, ROOT)
 
 
 def _project_path(path):
