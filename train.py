@@ -281,6 +281,12 @@ def main(argv):
     print(f"loaded {len(dataset.train_sequences)} training sequences, "
           f"{dataset.stats.num_used_dims} used dims, test actions: {', '.join(dataset.test)} "
           f"({time.time() - t:.1f}s); skipped: {dataset.skipped or 'none'}", flush=True)
+    short = dataset.short_training_actions()
+    if short:
+        print(f"warning: training files missing for {len(short)} action(s), which train on "
+              "less data than the paper's: " + ", ".join(
+                  f"{a} {c['files']} of {c['expected']} files ({c['frames']:,} frames)"
+                  for a, c in short.items()), file=sys.stderr, flush=True)
     if dataset.validation_holdout:
         print(f"validation: {dataset.validation_holdout} held out of training, "
               f"{dataset.validation_protocol} windows; actions "
@@ -333,6 +339,7 @@ def main(argv):
             "package_version": cha_tf.__version__, "git_commit": commit, "git_dirty": dirty,
             "tensorflow": tf.__version__, "keras": keras.__version__,
             "train_files": dataset.train_names, "missing_files": dataset.missing_files,
+            "train_coverage": dataset.train_coverage,
             "written": written, "init_from": init_record, "starts": starts,
             "lr_schedule": lr_schedule,
             "replicas": strategy.num_replicas_in_sync})

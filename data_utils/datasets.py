@@ -65,6 +65,11 @@ class MotionDataset:
       validation_names: the held-out files that were read.
       validation_protocol: the protocol of the validation windows (None
         without a holdout).
+      train_coverage: action -> ``{"files", "expected", "frames"}``: the
+        training files read, those the layout expects (held-out ones not
+        counted) and their frames as trained on (every other one); empty when
+        the training files were not read. ``short_training_actions()`` names
+        the actions a partial download cut.
       split: ``"test"``, or ``"validation"`` for what ``validation_split()``
         returns (``evaluate`` records it, and the report then leaves out the
         paper's test-set rows).
@@ -85,10 +90,17 @@ class MotionDataset:
     validation_names: list = dataclasses.field(default_factory=list)
     validation_protocol: str = None
     split: str = "test"
+    train_coverage: dict = dataclasses.field(default_factory=dict)
 
     @property
     def num_raw_dims(self):
         return self.stats.num_raw_dims
+
+    def short_training_actions(self):
+        """The actions with fewer training files than the layout expects
+        (``train_coverage`` entries), in action order: what a partial download
+        takes from training, which no test-set skip shows."""
+        return {a: c for a, c in self.train_coverage.items() if c["files"] < c["expected"]}
 
     def validation_split(self):
         """The held-out windows in the place of the test windows, so that
@@ -322,6 +334,15 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                 f"statistics belong to {stats.dataset!r}, the data is {name!r}")
 
     train_names = [f"{top}/{rel}" for key, rel in train_paths if key in train_raw]
+    train_coverage = {}
+    if train_raw:
+        for key, _ in train_paths:  # h36m keys (subject, action, sub-action); cmu (action, trial)
+            entry = train_coverage.setdefault(key[0] if name == "cmu" else key[1],
+                                              {"files": 0, "expected": 0, "frames": 0})
+            entry["expected"] += 1
+            if key in train_raw:
+                entry["files"] += 1
+                entry["frames"] += len(train_raw[key][::2])
     train_sequences = [stats.normalize(train_raw[key][::2]) for key, _ in train_paths
                        if key in train_raw]
 
@@ -353,7 +374,8 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                          validation=validation_windows, validation_skipped=validation_skipped,
                          validation_names=[f"{top}/{rel}" for key, rel in validation_paths
                                            if key in validation_raw],
-                         validation_protocol=validation_protocol if holdout is not None else None)
+                         validation_protocol=validation_protocol if holdout is not None else None,
+                         train_coverage=train_coverage)
 
 
 def dataset_family(name):

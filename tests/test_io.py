@@ -51,6 +51,12 @@ def test_missing_file_is_warned_recorded_and_skipped(tmp_path, caplog):
     assert "h3.6m/dataset/S8/walking_1.txt" in ds.missing_files
     assert "h3.6m/dataset/S5/eating_2.txt" in ds.missing_files
     assert any("S8/walking_1.txt" in r.getMessage() for r in caplog.records)
+    # The training side of the cut: walking has one of its 12 training files fewer.
+    frames = {a: sum(len(x) for n, x in zip(ds.train_names, ds.train_sequences) if f"/{a}_" in n)
+              for a in ("walking", "eating")}
+    assert ds.train_coverage == {"walking": {"files": 11, "expected": 12, "frames": frames["walking"]},
+                                 "eating": {"files": 12, "expected": 12, "frames": frames["eating"]}}
+    assert frames["walking"] > 0 and list(ds.short_training_actions()) == ["walking"]
     result = data_utils.evaluate(data_utils.zero_velocity_predictor, ds, with_mpjpe=False)
     assert "eating" in result["skipped"] and "h3.6m/dataset/S8/walking_1.txt" in result[
         "missing_files"]
@@ -235,6 +241,10 @@ def test_cmu_validation_trial_and_a_missing_one(tmp_path, caplog):
     assert ds.validation["jumping"].observed.shape == ds.test["jumping"].observed.shape
     assert "cmu_mocap/train/running/running_5.txt missing" in ds.validation_skipped["running"]
     assert "cmu_mocap/train/running/running_5.txt" in ds.missing_files
+    # Held-out trials are not expected in training: nothing is short of training files.
+    assert {a: (c["files"], c["expected"]) for a, c in ds.train_coverage.items()} == {
+        "jumping": (4, 4), "running": (4, 4)}
+    assert ds.short_training_actions() == {}
     result = data_utils.evaluate(data_utils.zero_velocity_predictor, ds.validation_split(),
                                  with_mpjpe=False)
     assert list(result["actions"]) == ["jumping"] and "running" in result["skipped"]

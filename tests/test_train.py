@@ -90,6 +90,22 @@ def test_main_called_from_python_records_the_same_flags(tmp_path):
     assert cfg["flags"]["dataset"] == "synthetic" and cfg["model"]["filters"] == [4, 8, 8]
 
 
+def test_actions_short_of_training_files_are_warned_and_recorded(tmp_path):
+    """A partial download that cuts an action's training files (the real archive's
+    smoking: S7 and S9 absent) is said at the start and kept in config.json."""
+    from data_utils.synthetic import write_synthetic
+    top = write_synthetic(str(tmp_path / "data"))
+    os.remove(os.path.join(top, "dataset", "S7", "smoking_1.txt"))
+    d = str(tmp_path / "run")
+    proc = run_script(["train.py"] + TINY + [f"--model_dir={d}", "--iterations=1",
+                                             f"--data_dir={tmp_path / 'data'}", "--cache_dir="])
+    assert "training files missing for 1 action(s)" in proc.stderr
+    assert "smoking 11 of 12 files" in proc.stderr
+    coverage = json.load(open(os.path.join(d, "config.json")))["train_coverage"]
+    assert coverage["smoking"]["files"] == 11 and coverage["walking"]["files"] == 12
+    assert coverage["smoking"]["frames"] < coverage["walking"]["frames"]
+
+
 def test_sigkill_resume_loses_at_most_checkpoint_every(tmp_path):
     d = str(tmp_path / "run")
     args = [f"--model_dir={d}", "--iterations=40", "--checkpoint_every=5"] + TINY
