@@ -260,8 +260,8 @@ def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path, monkeypatch):
                          smooth=2)
     drawn = matplotlib.image.imread(with_validation)
     assert drawn.shape != image.shape or (drawn != image).any()
-    # Three compared runs: the legend's own row grows with its entries, so the
-    # figure gets taller instead of the panels getting squashed under it.
+    # Three compared runs: the legend below the figure grows with its entries and
+    # the saved image with it, while the panels keep their size.
     from data_utils import plots
     figures = []
     monkeypatch.setattr(plots.plt, "close", figures.append)

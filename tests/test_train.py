@@ -81,7 +81,7 @@ def test_main_called_from_python_records_the_same_flags(tmp_path):
     reads and records train.py's own flags."""
     d = str(tmp_path / "run")
     args = TINY + [f"--model_dir={d}", "--iterations=2", "--lr=2e-4"]
-    code = ("import sys; from absl import app; import train; "
+    code = ("from absl import app; import train; "
             f"app.run(train.main, argv=['train.py'] + {args!r})")
     out = run_script(["-c", code]).stdout
     assert "finished: complete at step 2" in out
