@@ -25,6 +25,8 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     assert record["checkpoint"] == os.path.join(os.path.abspath(tiny_run), "checkpoints", "ckpt-6")
     assert "float16" in record["model"] and len(record["average_srnn8"]) == 8
     assert record["init_from"] is None and record["command"].startswith("train.py")
+    coverage = json.load(open(os.path.join(tiny_run, "config.json")))["train_coverage"]
+    assert record["train_coverage"] == coverage and coverage["walking"]["files"] == 12
     assert record["eval_precision"] == "float32"  # the run's own
     assert {"weights.npz", "eval_srnn8.json", "eval_srnn8.md"} <= set(os.listdir(pre))
     assert (json.load(open(os.path.join(pre, "eval_srnn8.json")))["average"]

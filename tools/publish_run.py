@@ -232,6 +232,9 @@ def main(argv):
             "checkpoint_flag": _CHECKPOINT.value,
             "checkpoint_selection": selection,
             "iterations": run_config.total_iterations(config, ckpt_path),
+            # Per action, the training files the run read of those expected (train.py's
+            # record; None for runs from before it kept one).
+            "train_coverage": config.get("train_coverage"),
             "iterations_this_run": int(step),
             "compute_seconds": round(_compute_seconds(metrics)),
             "compute_seconds_note": f"this run's steps: sum of the gaps between logged steps "
