@@ -133,6 +133,12 @@ def test_real_validation_splits(h36m_zip, cmu_zip):
     assert "S11/sittingdown_1.txt" in h36m.validation_skipped["sittingdown"]
     assert len(h36m.validation) == 14 and len(h36m.test) == 11
     assert not [n for n in h36m.train_names if "/S11/" in n]
+    # What the partial archive takes from training (README, the S11 run): smoking keeps
+    # S1, S6 and S8 of five subjects; walking and eating are whole.
+    short = h36m.short_training_actions()
+    assert (short["smoking"]["files"], short["smoking"]["expected"]) == (6, 10)
+    assert "walking" not in short and "eating" not in short
+    assert h36m.train_coverage["smoking"]["frames"] < 0.6 * h36m.train_coverage["walking"]["frames"]
     cmu = data_utils.load_dataset("cmu", cmu_zip, validation="5", validation_protocol="256")
     assert {w.observed.shape[0] for w in cmu.validation.values()} == {256}
     # Trial 5 is absent for these two in this partial copy (washwindow has no training file).
