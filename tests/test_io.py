@@ -143,6 +143,7 @@ def test_real_validation_splits(h36m_zip, cmu_zip):
     assert {w.observed.shape[0] for w in cmu.validation.values()} == {256}
     # Trial 5 is absent for these two in this partial copy (washwindow has no training file).
     assert sorted(cmu.validation_skipped) == ["directing_traffic", "washwindow"]
+    assert cmu.train_coverage["washwindow"] == {"files": 0, "expected": 4, "frames": 0}
     assert not [n for n in cmu.train_names if n.endswith("_5.txt")]
 
 
