@@ -173,8 +173,8 @@ def main(argv):
         raise app.UsageError(str(e)) from None
     averaged = [_record_path(p) for p in paths] if len(steps) > 1 else []
     if steps:
-        step = str(max(steps))
-        ckpt_path = paths[steps.index(max(steps))]
+        ckpt_path = run_config.last_checkpoint(paths)
+        step = str(run_config.checkpoint_step(ckpt_path))
     else:
         ckpt_path = tf.train.latest_checkpoint(ckpt_dir)
         if ckpt_path is None:
