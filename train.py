@@ -43,6 +43,10 @@ _DECODER_UNITS = flags.DEFINE_integer("decoder_units", 256, "Hidden size of the 
 _ROLLOUT = flags.DEFINE_enum(
     "rollout", "unrolled", ["unrolled", "loop"], "How the 25-step rollout is built: unrolled "
     "(fastest steps) or a symbolic loop (starts about 3x faster; for short runs and tests).")
+_TRAIN_PHASES = flags.DEFINE_integer(
+    "train_phases", 1, "25 Hz subsamplings of each 50 Hz training recording that train: 1 = "
+    "frames 0, 2, 4, ... (the paper's); 2 = also frames 1, 3, 5, ... (twice the training "
+    "windows). Statistics, test and validation windows are the same for both.")
 _ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actions to train on.")
 _SEED = flags.DEFINE_integer("seed", 0, "Seed of initialisation, dropout and the window sampler.")
 _CHECKPOINT_EVERY = flags.DEFINE_integer("checkpoint_every", 100, "Steps between checkpoints.")
@@ -137,6 +141,8 @@ def _validate():
         errors.append(f"--l2={_L2.value} must be >= 0")
     if not 0 <= _DROPOUT.value < 1:
         errors.append(f"--dropout={_DROPOUT.value} must be in [0, 1)")
+    if _TRAIN_PHASES.value not in (1, 2):
+        errors.append(f"--train_phases={_TRAIN_PHASES.value} must be 1 or 2")
     if _SHORT_WINDOW.value > 50:
         errors.append(f"--short_window={_SHORT_WINDOW.value} exceeds the 50 observed frames")
     if _NUM_CPU_DEVICES.value > 1 and _STRATEGY.value != "mirrored":
@@ -255,10 +261,13 @@ def main(argv):
         previous = run_config.read_run_config(model_dir)
         before = dict(previous["flags"], lr_schedule=previous.get(
             "lr_schedule", run_config.lr_schedule_record(previous["flags"])),
-            validation_protocol=run_config.validation_protocol(previous["flags"]))
+            validation_protocol=run_config.validation_protocol(previous["flags"]),
+            train_phases=run_config.train_phases(previous["flags"]))
         now = dict(flag_values, lr_schedule=lr_schedule,
-                   validation_protocol=run_config.validation_protocol(flag_values))
-        changed = [k for k in run_config.RESUME_KEYS + ("lr_schedule", "validation_protocol")
+                   validation_protocol=run_config.validation_protocol(flag_values),
+                   train_phases=run_config.train_phases(flag_values))
+        changed = [k for k in run_config.RESUME_KEYS + ("lr_schedule", "validation_protocol",
+                                                        "train_phases")
                    if before.get(k) != now.get(k)]
         if changed:
             raise app.UsageError(
@@ -277,8 +286,11 @@ def main(argv):
     dataset = data_utils.load_dataset(
         _DATASET.value, _DATA_DIR.value, actions=_ACTIONS.value, protocol=_PROTOCOL.value,
         stats=stats, cache_dir=_CACHE_DIR.value, synthetic_seed=_SYNTHETIC_SEED.value,
-        validation=_VALIDATION.value, validation_protocol=_VALIDATION_PROTOCOL.value)
-    print(f"loaded {len(dataset.train_sequences)} training sequences, "
+        validation=_VALIDATION.value, validation_protocol=_VALIDATION_PROTOCOL.value,
+        train_phases=_TRAIN_PHASES.value)
+    phases = (f" ({dataset.train_phases} phases of {len(dataset.train_names)} files)"
+              if dataset.train_phases > 1 else "")
+    print(f"loaded {len(dataset.train_sequences)} training sequences{phases}, "
           f"{dataset.stats.num_used_dims} used dims, test actions: {', '.join(dataset.test)} "
           f"({time.time() - t:.1f}s); skipped: {dataset.skipped or 'none'}", flush=True)
     short = dataset.short_training_actions()

@@ -14,8 +14,8 @@ import tempfile
 import warnings
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
-           "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "BEST_VALIDATION",
-           "validation_history", "best_validation_step", "resolve_checkpoint_spec",
+           "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "train_phases",
+           "BEST_VALIDATION", "validation_history", "best_validation_step", "resolve_checkpoint_spec",
            "evaluated_steps", "resolve_checkpoint_steps", "named_steps", "last_checkpoint",
            "record_path",
            "training_files", "trained_on", "read_jsonl", "append_jsonl", "HISTORY_FILE"]
@@ -50,6 +50,13 @@ def validation_protocol(flags):
     if not flags.get("validation"):
         return None
     return flags.get("validation_protocol") or flags.get("protocol") or "srnn8"
+
+
+def train_phases(flags):
+    """A run's ``--train_phases`` from its flags (a dict); records written
+    before the flag existed read as 1, the paper's subsampling. Compared on
+    resume."""
+    return int(flags.get("train_phases") or 1)
 
 
 def lr_schedule_record(flags):

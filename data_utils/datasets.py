@@ -17,6 +17,7 @@ __all__ = ["DATASETS", "MotionDataset", "TestWindows", "load_dataset", "parse_ac
 
 DATASETS = ("h36m", "cmu", "synthetic")
 OBSERVED = 50
+TRAIN_PHASES = (1, 2)
 HORIZON = 25
 _warned = set()
 _log = logging.getLogger("data_utils")
@@ -52,8 +53,10 @@ class MotionDataset:
       skeleton: the ``cha_tf.skeleton.Skeleton``.
       stats: the training statistics (computed, or the ones passed in).
       actions: the actions asked for.
-      train_sequences: normalised 25 Hz training sequences ``[T, d]``.
-      train_names: their file names.
+      train_sequences: normalised 25 Hz training sequences ``[T, d]``, one per
+        training file and phase (``train_phases``), in file order.
+      train_names: the training files read.
+      train_phases: 25 Hz subsamplings per training file (``load_dataset``).
       test: action -> ``TestWindows`` for every scorable action.
       skipped: action -> reason it cannot be scored.
       missing_files: every expected file that is absent.
@@ -67,7 +70,8 @@ class MotionDataset:
         without a holdout).
       train_coverage: action -> ``{"files", "expected", "frames"}``: the
         training files read, those the layout expects (held-out ones not
-        counted) and their frames as trained on (every other one); empty when
+        counted) and their frames as trained on (every other one; all of them
+        with ``train_phases=2``); empty when
         the training files were not read. ``short_training_actions()`` names
         the actions a partial download cut.
       split: ``"test"``, or ``"validation"`` for what ``validation_split()``
@@ -91,6 +95,7 @@ class MotionDataset:
     validation_protocol: str = None
     split: str = "test"
     train_coverage: dict = dataclasses.field(default_factory=dict)
+    train_phases: int = 1
 
     @property
     def num_raw_dims(self):
@@ -234,7 +239,7 @@ def _test_windows(windows, stats, starts, subs, mask_from_window):
 
 def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=None,
                  cache_dir=None, load_train=True, synthetic_seed=0, validation=None,
-                 validation_protocol=None):
+                 validation_protocol=None, train_phases=1):
     """Load a dataset: training sequences, statistics and test windows.
 
     Args:
@@ -256,6 +261,11 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
         (score them with ``.validation_split()``).
       validation_protocol: the protocol of the validation windows (default:
         ``protocol``); ``"256"`` gives a steadier model selection than 8 windows.
+      train_phases: how many 25 Hz subsamplings of each 50 Hz training recording
+        are training sequences. ``1``: frames 0, 2, 4, ... (the paper's, after
+        Martinez et al. 2017); ``2``: also frames 1, 3, 5, ..., twice the
+        training windows. Only training sequences change: the statistics, the
+        test and the validation windows are the same for both.
 
     Raises:
       DataError: no expected file at the path, or a malformed file.
@@ -265,6 +275,9 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
     if name not in DATASETS:
         raise ValueError(f"unknown dataset {name!r}; expected one of {', '.join(DATASETS)}")
     num_windows(protocol)  # validate early
+    if train_phases not in TRAIN_PHASES:
+        raise ValueError(f"train_phases={train_phases!r}: expected one of "
+                         f"{', '.join(map(str, TRAIN_PHASES))}")
     validation_protocol = validation_protocol or protocol
     num_windows(validation_protocol)
     actions = parse_actions(actions, name) if isinstance(actions, (str, type(None))) else tuple(actions)
@@ -342,9 +355,13 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
             entry["expected"] += 1
             if key in train_raw:
                 entry["files"] += 1
-                entry["frames"] += len(train_raw[key][::2])
-    train_sequences = [stats.normalize(train_raw[key][::2]) for key, _ in train_paths
-                       if key in train_raw]
+                entry["frames"] += sum(len(train_raw[key][phase::2])
+                                       for phase in range(train_phases))
+    # Phase p is the 25 Hz subsampling starting at 50 Hz frame p; each
+    # recording contributes one sequence per phase (TrainWindowSampler draws
+    # sequences uniformly, so the action mix does not change).
+    train_sequences = [stats.normalize(train_raw[key][phase::2]) for key, _ in train_paths
+                       if key in train_raw for phase in range(train_phases)]
 
     test, skipped = {}, {}
     validation_windows, validation_skipped = {}, {}
@@ -375,7 +392,7 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                          validation_names=[f"{top}/{rel}" for key, rel in validation_paths
                                            if key in validation_raw],
                          validation_protocol=validation_protocol if holdout is not None else None,
-                         train_coverage=train_coverage)
+                         train_coverage=train_coverage, train_phases=train_phases)
 
 
 def dataset_family(name):

@@ -214,6 +214,39 @@ def test_validation_subject_is_held_out_of_training_and_statistics(tmp_path):
         data_utils.load_dataset("h36m", top, actions="walking", cache_dir="", validation="S11")
 
 
+def test_second_train_phase_adds_the_odd_frames_and_nothing_else(tmp_path):
+    top = _tiny_h36m(tmp_path / "d", frames=401)
+    one = data_utils.load_dataset("h36m", top, actions="walking,eating", cache_dir="",
+                                  validation="S11")
+    two = data_utils.load_dataset("h36m", top, actions="walking,eating", cache_dir="",
+                                  validation="S11", train_phases=2)
+    assert one.train_phases == 1 and two.train_phases == 2
+    assert len(two.train_sequences) == 2 * len(one.train_sequences) == 2 * len(one.train_names)
+    assert two.train_names == one.train_names
+    # Phase 0 of each file is the paper's sequence; phase 1 its odd 50 Hz frames.
+    source = MotionSource(top, "h3.6m")
+    raw = read_motion(source, source.locate("dataset/S1/walking_1.txt"), 99, "")
+    assert one.train_names[0] == "h3.6m/dataset/S1/walking_1.txt"
+    np.testing.assert_array_equal(two.train_sequences[0], one.train_sequences[0])
+    np.testing.assert_allclose(two.stats.unnormalize(two.train_sequences[1]), raw[1::2],
+                               atol=1e-5)
+    assert len(two.train_sequences[0]) == 201 and len(two.train_sequences[1]) == 200
+    for a, b in zip(one.train_sequences, two.train_sequences[::2]):
+        np.testing.assert_array_equal(a, b)
+    # Statistics, test and validation windows do not change.
+    np.testing.assert_array_equal(two.stats.mean, one.stats.mean)
+    np.testing.assert_array_equal(two.stats.used_dims, one.stats.used_dims)
+    for split in ("test", "validation"):
+        for a in ("walking", "eating"):
+            np.testing.assert_array_equal(getattr(two, split)[a].observed,
+                                          getattr(one, split)[a].observed)
+    # Coverage counts the frames trained on: every other one, or all of them.
+    assert one.train_coverage["walking"] == {"files": 10, "expected": 10, "frames": 10 * 201}
+    assert two.train_coverage["walking"] == {"files": 10, "expected": 10, "frames": 10 * 401}
+    with pytest.raises(ValueError, match="train_phases=3: expected one of 1, 2"):
+        data_utils.load_dataset("h36m", top, actions="walking", cache_dir="", train_phases=3)
+
+
 @pytest.mark.parametrize("dataset, spec, message", [
     ("h36m", "S5", "S5 is the test subject"),
     ("h36m", "S2", "one of the training subjects S1, S6, S7, S8, S9, S11"),

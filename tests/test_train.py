@@ -250,6 +250,7 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     (["--validation=S11", "--eval_every=0"], "--validation=S11 needs periodic evaluations"),
     (["--validation_protocol=256"], "--validation_protocol=256 needs --validation"),
     (["--validation=S11", "--validation_protocol=64"], "validation_protocol"),
+    (["--train_phases=3"], "--train_phases=3 must be 1 or 2"),
 ])
 def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
     d = str(tmp_path / "run")
@@ -269,6 +270,28 @@ def test_resume_with_different_settings_is_refused(tmp_path):
                       check=False)
     assert proc.returncode != 0 and "different settings" in proc.stderr
     assert _latest(d).endswith("ckpt-2")
+
+
+def test_train_phases_is_recorded_and_a_resume_key(tmp_path):
+    d = str(tmp_path / "run")
+    first = run_script(["train.py", f"--model_dir={d}", "--iterations=2", "--train_phases=2"]
+                       + TINY)
+    # The synthetic download has 36 training files.
+    assert "loaded 72 training sequences (2 phases of 36 files)" in first.stdout
+    config_path = os.path.join(d, "config.json")
+    with open(config_path) as f:
+        config = json.load(f)
+    assert config["flags"]["train_phases"] == 2
+    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=4"] + TINY, check=False)
+    assert proc.returncode != 0 and "--train_phases=2 there, 1 now" in proc.stderr
+    assert _latest(d).endswith("ckpt-2")
+    # A record written before the flag existed reads as the paper's one phase.
+    del config["flags"]["train_phases"]
+    with open(config_path, "w") as f:
+        json.dump(config, f)
+    resumed = run_script(["train.py", f"--model_dir={d}", "--iterations=4"] + TINY)
+    assert "loaded 36 training sequences," in resumed.stdout
+    assert _latest(d).endswith("ckpt-4")
 
 
 def test_warm_start_from_a_run_and_from_a_pretrained_folder(tmp_path, tiny_run):
