@@ -141,8 +141,10 @@ def _validate():
         errors.append(f"--l2={_L2.value} must be >= 0")
     if not 0 <= _DROPOUT.value < 1:
         errors.append(f"--dropout={_DROPOUT.value} must be in [0, 1)")
-    if _TRAIN_PHASES.value not in (1, 2):
-        errors.append(f"--train_phases={_TRAIN_PHASES.value} must be 1 or 2")
+    from data_utils.datasets import TRAIN_PHASES
+    if _TRAIN_PHASES.value not in TRAIN_PHASES:
+        errors.append(f"--train_phases={_TRAIN_PHASES.value} must be "
+                      + " or ".join(map(str, TRAIN_PHASES)))
     if _SHORT_WINDOW.value > 50:
         errors.append(f"--short_window={_SHORT_WINDOW.value} exceeds the 50 observed frames")
     if _NUM_CPU_DEVICES.value > 1 and _STRATEGY.value != "mirrored":
