@@ -35,6 +35,9 @@ _ITERATIONS = flags.DEFINE_integer("iterations", 20000, "Total training steps.")
 _ETA = flags.DEFINE_float("eta", 0.9, "D-loss decay eta of Eq. 11 (paper: 0.9).")
 _L2 = flags.DEFINE_float("l2", 1e-5, "Weight lambda of the L2 term of Eq. 10 (paper: no value).")
 _DROPOUT = flags.DEFINE_float("dropout", 0.2, "Drop rate after each H level (paper keep 0.8).")
+_WEIGHT_DECAY = flags.DEFINE_float(
+    "weight_decay", 0.0, "Decoupled weight decay of the kernels (AdamW: each step, w -= lr * "
+    "weight_decay * w, besides --l2's Eq. 10 term); 0 = plain Adam, the paper's.")
 _DISTANCE = flags.DEFINE_enum("distance", "l2", ["l2", "l1"], "D-loss frame distance.")
 _SHORT_WINDOW = flags.DEFINE_integer("short_window", 20, "Frames of the short-term encoder (C).")
 _FILTERS = flags.DEFINE_list("filters", ["64", "256", "320"], "Filters per node of H1, H2, H3.")
@@ -139,6 +142,8 @@ def _validate():
         errors.append(f"--lr_decay_rate={_LR_DECAY_RATE.value} must be in (0, 1]")
     if _L2.value < 0:
         errors.append(f"--l2={_L2.value} must be >= 0")
+    if not _WEIGHT_DECAY.value >= 0:
+        errors.append(f"--weight_decay={_WEIGHT_DECAY.value} must be >= 0")
     if not 0 <= _DROPOUT.value < 1:
         errors.append(f"--dropout={_DROPOUT.value} must be in [0, 1)")
     from data_utils.datasets import TRAIN_PHASES
@@ -264,12 +269,14 @@ def main(argv):
         before = dict(previous["flags"], lr_schedule=previous.get(
             "lr_schedule", run_config.lr_schedule_record(previous["flags"])),
             validation_protocol=run_config.validation_protocol(previous["flags"]),
-            train_phases=run_config.train_phases(previous["flags"]))
+            train_phases=run_config.train_phases(previous["flags"]),
+            weight_decay=run_config.weight_decay(previous["flags"]))
         now = dict(flag_values, lr_schedule=lr_schedule,
                    validation_protocol=run_config.validation_protocol(flag_values),
-                   train_phases=run_config.train_phases(flag_values))
+                   train_phases=run_config.train_phases(flag_values),
+                   weight_decay=run_config.weight_decay(flag_values))
         changed = [k for k in run_config.RESUME_KEYS + ("lr_schedule", "validation_protocol",
-                                                        "train_phases")
+                                                        "train_phases", "weight_decay")
                    if before.get(k) != now.get(k)]
         if changed:
             raise app.UsageError(
@@ -332,7 +339,8 @@ def main(argv):
                       iterations=_ITERATIONS.value, checkpoint_every=_CHECKPOINT_EVERY.value,
                       eval_every=_EVAL_EVERY.value, log_every=_LOG_EVERY.value,
                       evaluate_fn=evaluate_fn, strategy=strategy, jit_compile=_JIT.value,
-                      keep_evaluated=_KEEP_EVALUATED.value, eval_shards=eval_shards)
+                      keep_evaluated=_KEEP_EVALUATED.value, eval_shards=eval_shards,
+                      weight_decay=_WEIGHT_DECAY.value)
     if trainer.is_chief:
         os.makedirs(model_dir, exist_ok=True)
         if not os.path.isfile(stats_path):

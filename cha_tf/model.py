@@ -241,10 +241,14 @@ class CHA(keras.Model):
         """Per-example D-loss (Eq. 11), ``[batch]``."""
         return d_loss(y_true, y_pred, self.eta, self.distance)
 
+    def l2_weights(self):
+        """The weights of Eq. 10's L2 term: every trainable kernel (biases excluded).
+        A decoupled weight decay (``Trainer(weight_decay=)``) shrinks the same ones."""
+        return [w for w in self.trainable_weights if "bias" not in w.path]
+
     def regularization_loss(self):
         """Eq. 10's L2 term over every kernel (biases excluded)."""
-        kernels = [w for w in self.trainable_weights if "bias" not in w.path]
-        return l2_penalty(kernels, self.l2)
+        return l2_penalty(self.l2_weights(), self.l2)
 
     def get_config(self):
         return {

@@ -15,6 +15,7 @@ import warnings
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
            "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "train_phases",
+           "weight_decay",
            "BEST_VALIDATION", "validation_history", "best_validation_step", "resolve_checkpoint_spec",
            "evaluated_steps", "resolve_checkpoint_steps", "named_steps", "last_checkpoint",
            "record_path",
@@ -57,6 +58,13 @@ def train_phases(flags):
     before the flag existed read as 1, the paper's subsampling. Compared on
     resume."""
     return int(flags.get("train_phases") or 1)
+
+
+def weight_decay(flags):
+    """A run's ``--weight_decay`` (decoupled, AdamW) from its flags (a dict);
+    records written before the flag existed read as 0.0, the paper's Adam.
+    Compared on resume."""
+    return float(flags.get("weight_decay") or 0.0)
 
 
 def lr_schedule_record(flags):

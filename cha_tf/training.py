@@ -29,7 +29,7 @@ from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl, read_js
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest", "evaluation_shards",
            "split_cpu_devices", "set_threads", "resolve_threads", "LR_SCHEDULES",
-           "learning_rate_schedule"]
+           "learning_rate_schedule", "adam_optimizer"]
 
 LR_SCHEDULES = ("constant", "cosine", "exponential")
 
@@ -66,6 +66,35 @@ def learning_rate_schedule(lr, schedule="constant", decay_steps=0, final_lr=0.0,
                          f"got {decay_rate}")
     return keras.optimizers.schedules.ExponentialDecay(float(lr), int(decay_steps),
                                                        float(decay_rate))
+
+
+def adam_optimizer(model, learning_rate=5e-5, weight_decay=0.0):
+    """The training optimizer of ``model``'s trainable variables, built.
+
+    ``weight_decay`` 0: Adam, the paper's (Sec. 3.5). Above 0: AdamW, Adam plus a
+    decoupled decay ``w <- w - learning_rate * weight_decay * w`` before each
+    step (Loshchilov & Hutter, ICLR 2019), unlike Eq. 10's L2 term, whose
+    gradient Adam rescales with the data's. It shrinks the weights of Eq. 10's
+    term (``model.l2_weights()``: the kernels; without that method, every
+    trainable weight whose path lacks "bias"); the rest are not decayed. The
+    decay follows a learning-rate schedule's current value.
+    """
+    weight_decay = float(weight_decay)
+    if not weight_decay >= 0:
+        raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
+    variables = model.trainable_variables
+    if weight_decay == 0:
+        optimizer = keras.optimizers.Adam(learning_rate=learning_rate)
+    else:
+        optimizer = keras.optimizers.AdamW(learning_rate=learning_rate,
+                                           weight_decay=weight_decay)
+        decayed = (model.l2_weights() if hasattr(model, "l2_weights")
+                   else [w for w in variables if "bias" not in w.path])
+        decayed_ids = {id(w) for w in decayed}
+        optimizer.exclude_from_weight_decay(
+            var_list=[w for w in variables if id(w) not in decayed_ids])
+    optimizer.build(variables)
+    return optimizer
 
 
 SMALL_MACHINE_CORES = 4
@@ -223,6 +252,8 @@ class Trainer:
       observed_frames: frames of each window given to the model.
       learning_rate: Adam's learning rate, a float or a Keras schedule of the
         optimizer step (``learning_rate_schedule``).
+      weight_decay: decoupled weight decay of the kernels (``adam_optimizer``;
+        0, the default, is the paper's plain Adam).
       batch_size, iterations: global batch, total steps.
       checkpoint_every, eval_every, log_every: intervals in steps (0 = never).
       evaluate_fn: ``predictor -> result dict`` (``data_utils.evaluate``), run
@@ -251,8 +282,11 @@ class Trainer:
                  batch_size=16, iterations=1000, checkpoint_every=100, eval_every=0,
                  log_every=10, evaluate_fn=None, strategy=None, max_to_keep=5,
                  jit_compile=False, log=None, init_weights=None, keep_evaluated=True,
-                 eval_shards=1):
+                 eval_shards=1, weight_decay=0.0):
         self.sampler = sampler
+        if not float(weight_decay) >= 0:
+            raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
+        self.weight_decay = float(weight_decay)
         if int(eval_shards) < 1:
             raise ValueError(f"eval_shards must be >= 1, got {eval_shards}")
         self.eval_shards = int(eval_shards)
@@ -280,8 +314,7 @@ class Trainer:
         with self.strategy.scope():
             self.model = model_fn()
             self.model.build((None, observed_frames, sampler.num_dims))
-            self.optimizer = keras.optimizers.Adam(learning_rate=learning_rate)
-            self.optimizer.build(self.model.trainable_variables)
+            self.optimizer = adam_optimizer(self.model, learning_rate, self.weight_decay)
             self.step = tf.Variable(0, dtype=tf.int64, trainable=False, name="step")
         # Dropout's random-generator states are variables too but not weights;
         # checkpointing them makes a resumed run draw the same masks.

@@ -251,6 +251,7 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     (["--validation_protocol=256"], "--validation_protocol=256 needs --validation"),
     (["--validation=S11", "--validation_protocol=64"], "validation_protocol"),
     (["--train_phases=3"], "--train_phases=3 must be 1 or 2"),
+    (["--weight_decay=-1"], "--weight_decay=-1.0 must be >= 0"),
 ])
 def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
     d = str(tmp_path / "run")
@@ -292,6 +293,30 @@ def test_train_phases_is_recorded_and_a_resume_key(tmp_path):
     resumed = run_script(["train.py", f"--model_dir={d}", "--iterations=4"] + TINY)
     assert "loaded 36 training sequences," in resumed.stdout
     assert _latest(d).endswith("ckpt-4")
+
+
+def test_weight_decay_is_recorded_and_a_resume_key(tmp_path):
+    d = str(tmp_path / "run")
+    run_script(["train.py", f"--model_dir={d}", "--iterations=2", "--weight_decay=0.5"] + TINY)
+    config_path = os.path.join(d, "config.json")
+    with open(config_path) as f:
+        config = json.load(f)
+    assert config["flags"]["weight_decay"] == 0.5
+    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=4"] + TINY, check=False)
+    assert proc.returncode != 0 and "--weight_decay=0.5 there, 0.0 now" in proc.stderr
+    assert _latest(d).endswith("ckpt-2")
+    run_script(["train.py", f"--model_dir={d}", "--iterations=4", "--weight_decay=0.5"] + TINY)
+    assert _latest(d).endswith("ckpt-4")
+    # A record written before the flag existed reads as plain Adam.
+    d0 = str(tmp_path / "old")
+    run_script(["train.py", f"--model_dir={d0}", "--iterations=2"] + TINY)
+    with open(os.path.join(d0, "config.json")) as f:
+        config = json.load(f)
+    del config["flags"]["weight_decay"]
+    with open(os.path.join(d0, "config.json"), "w") as f:
+        json.dump(config, f)
+    run_script(["train.py", f"--model_dir={d0}", "--iterations=4"] + TINY)
+    assert _latest(d0).endswith("ckpt-4")
 
 
 def test_warm_start_from_a_run_and_from_a_pretrained_folder(tmp_path, tiny_run):

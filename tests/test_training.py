@@ -232,3 +232,75 @@ def test_a_run_whose_checkpoints_are_all_unreadable_is_refused_untouched(tmp_pat
     assert sum("is unreadable" in m for m in messages) == len(list(ckpt_dir.glob("ckpt-*.index")))
     assert {p.name: p.read_bytes() for p in ckpt_dir.iterdir() if p.is_file()} == before
     assert (run / HISTORY_FILE).read_bytes() == history
+
+
+def _tiny_cha(ds):
+    from cha_tf.model import CHA
+    used = ds.stats.used_dims.tolist()
+    model = CHA(skeleton="synthetic", used_dims=used, filters=(4, 8, 8),
+                feature_units=8, decoder_units=8, rollout="loop")
+    model.build((None, 50, len(used)))
+    return model
+
+
+def test_adam_optimizer_decays_only_eq10s_kernels(synthetic_dataset):
+    from cha_tf.training import adam_optimizer
+    model = _tiny_cha(synthetic_dataset)
+    variables = model.trainable_variables
+    kernels = {id(w) for w in model.l2_weights()}
+    assert 0 < len(kernels) < len(variables)  # biases exist and are not Eq. 10's
+    rng = np.random.default_rng(0)
+    for w in variables:  # biases start at zero, where a decay would not show
+        w.assign(rng.normal(size=w.shape).astype(w.dtype))
+    before = [w.numpy().copy() for w in variables]
+    lr, decay = 1e-2, 3.0
+    optimizer = adam_optimizer(model, lr, weight_decay=decay)
+    assert isinstance(optimizer, keras.optimizers.AdamW)
+    # With zero gradients Adam's own update is zero: what moves is the decay alone.
+    optimizer.apply_gradients([(tf.zeros_like(w), w) for w in variables])
+    for w, old in zip(variables, before):
+        if id(w) in kernels:
+            np.testing.assert_allclose(w.numpy(), old * (1 - lr * decay), rtol=1e-5, atol=1e-7)
+        else:
+            np.testing.assert_array_equal(w.numpy(), old)
+
+
+def test_adam_optimizer_without_decay_is_the_papers_adam(synthetic_dataset):
+    from cha_tf.training import adam_optimizer
+    model = _tiny_cha(synthetic_dataset)
+    optimizer = adam_optimizer(model, 5e-5)
+    assert type(optimizer) is keras.optimizers.Adam and optimizer.built
+    before = [w.numpy().copy() for w in model.trainable_variables]
+    optimizer.apply_gradients([(tf.zeros_like(w), w) for w in model.trainable_variables])
+    for w, old in zip(model.trainable_variables, before):
+        np.testing.assert_array_equal(w.numpy(), old)
+    with pytest.raises(ValueError, match="weight_decay must be >= 0, got -0.1"):
+        adam_optimizer(model, 5e-5, weight_decay=-0.1)
+
+
+def test_weight_decay_trains_resumes_and_shrinks_the_kernels(tmp_path, synthetic_dataset):
+    """Same seed and steps, with and without decay: the decayed run's kernels end
+    smaller; a resumed decayed run restores AdamW's state and matches its own
+    uninterrupted twin."""
+    norms = {}
+    for name, decay in (("adam", 0.0), ("adamw", 20.0)):
+        keras.utils.set_random_seed(3)
+        trainer = tiny_trainer(synthetic_dataset, tmp_path / name, 6, eval_every=0,
+                               weight_decay=decay)
+        trainer.run()
+        norms[name] = sum(float(tf.reduce_sum(w * w)) for w in trainer.model.l2_weights())
+        if decay:
+            final = [w.numpy() for w in trainer.model.weights]
+    assert norms["adamw"] < 0.9 * norms["adam"]
+    keras.utils.set_random_seed(3)
+    half = tiny_trainer(synthetic_dataset, tmp_path / "resumed", 3, eval_every=0, weight_decay=20.0)
+    half.run()
+    keras.utils.set_random_seed(3)
+    rest = tiny_trainer(synthetic_dataset, tmp_path / "resumed", 6, eval_every=0, weight_decay=20.0)
+    rest.run()
+    assert isinstance(rest.optimizer, keras.optimizers.AdamW)
+    for got, want in zip((w.numpy() for w in rest.model.weights), final):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="weight_decay must be >= 0"):
+        tiny_trainer(synthetic_dataset, tmp_path / "bad", 2, weight_decay=-1.0)
+    assert not os.path.exists(tmp_path / "bad")
