@@ -179,9 +179,11 @@ def test_sigterm_then_resume_equals_uninterrupted_run(tmp_path):
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
-def test_mirrored_two_cpu_devices_matches_one_device(tmp_path):
+@pytest.mark.parametrize("extra", [[], ["--weight_decay=20"]], ids=["adam", "adamw"])
+def test_mirrored_two_cpu_devices_matches_one_device(tmp_path, extra):
+    # weight decay 20 at lr 5e-5 shrinks the kernels 1e-3 a step: 10x the tolerance
     common = ["--iterations=5", "--checkpoint_every=100", "--dropout=0", "--seed=1",
-              "--deterministic"] + TINY
+              "--deterministic"] + TINY + extra
     one, two = str(tmp_path / "one"), str(tmp_path / "two")
     run_script(["train.py", f"--model_dir={one}"] + common)
     out = run_script(["train.py", f"--model_dir={two}", "--strategy=mirrored",
