@@ -275,50 +275,45 @@ def test_resume_with_different_settings_is_refused(tmp_path):
     assert _latest(d).endswith("ckpt-2")
 
 
-def test_train_phases_is_recorded_and_a_resume_key(tmp_path):
+def _resume_key_round_trip(tmp_path, flag, key, recorded, refusal):
+    """Trains 2 steps with ``flag``; checks that config.json records ``key`` as
+    ``recorded``, that a resume without the flag is refused with ``refusal`` and
+    leaves the checkpoint, and that a record written before the flag existed
+    (``key`` deleted) resumes without it as the default. Returns the run folder
+    and the stdout of its first and last runs."""
     d = str(tmp_path / "run")
-    first = run_script(["train.py", f"--model_dir={d}", "--iterations=2", "--train_phases=2"]
-                       + TINY)
-    # The synthetic download has 36 training files.
-    assert "loaded 72 training sequences (2 phases of 36 files)" in first.stdout
+    first = run_script(["train.py", f"--model_dir={d}", "--iterations=2", flag] + TINY)
     config_path = os.path.join(d, "config.json")
     with open(config_path) as f:
         config = json.load(f)
-    assert config["flags"]["train_phases"] == 2
+    assert config["flags"][key] == recorded
     proc = run_script(["train.py", f"--model_dir={d}", "--iterations=4"] + TINY, check=False)
-    assert proc.returncode != 0 and "--train_phases=2 there, 1 now" in proc.stderr
+    assert proc.returncode != 0 and refusal in proc.stderr
     assert _latest(d).endswith("ckpt-2")
-    # A record written before the flag existed reads as the paper's one phase.
-    del config["flags"]["train_phases"]
+    del config["flags"][key]
     with open(config_path, "w") as f:
         json.dump(config, f)
     resumed = run_script(["train.py", f"--model_dir={d}", "--iterations=4"] + TINY)
-    assert "loaded 36 training sequences," in resumed.stdout
     assert _latest(d).endswith("ckpt-4")
+    return d, first.stdout, resumed.stdout
+
+
+def test_train_phases_is_recorded_and_a_resume_key(tmp_path):
+    _, first, resumed = _resume_key_round_trip(tmp_path, "--train_phases=2", "train_phases", 2,
+                                               "--train_phases=2 there, 1 now")
+    # The synthetic download has 36 training files; an old record reads as one phase.
+    assert "loaded 72 training sequences (2 phases of 36 files)" in first
+    assert "loaded 36 training sequences," in resumed
 
 
 def test_weight_decay_is_recorded_and_a_resume_key(tmp_path):
-    d = str(tmp_path / "run")
-    run_script(["train.py", f"--model_dir={d}", "--iterations=2", "--weight_decay=0.5"] + TINY)
-    config_path = os.path.join(d, "config.json")
-    with open(config_path) as f:
-        config = json.load(f)
-    assert config["flags"]["weight_decay"] == 0.5
-    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=4"] + TINY, check=False)
-    assert proc.returncode != 0 and "--weight_decay=0.5 there, 0.0 now" in proc.stderr
-    assert _latest(d).endswith("ckpt-2")
-    run_script(["train.py", f"--model_dir={d}", "--iterations=4", "--weight_decay=0.5"] + TINY)
+    d, _, _ = _resume_key_round_trip(tmp_path, "--weight_decay=0.5", "weight_decay", 0.5,
+                                     "--weight_decay=0.5 there, 0.0 now")
+    # An old record reads as plain Adam, so a resume with the flag is now refused.
+    proc = run_script(["train.py", f"--model_dir={d}", "--iterations=6", "--weight_decay=0.5"]
+                      + TINY, check=False)
+    assert proc.returncode != 0 and "--weight_decay=0.0 there, 0.5 now" in proc.stderr
     assert _latest(d).endswith("ckpt-4")
-    # A record written before the flag existed reads as plain Adam.
-    d0 = str(tmp_path / "old")
-    run_script(["train.py", f"--model_dir={d0}", "--iterations=2"] + TINY)
-    with open(os.path.join(d0, "config.json")) as f:
-        config = json.load(f)
-    del config["flags"]["weight_decay"]
-    with open(os.path.join(d0, "config.json"), "w") as f:
-        json.dump(config, f)
-    run_script(["train.py", f"--model_dir={d0}", "--iterations=4"] + TINY)
-    assert _latest(d0).endswith("ckpt-4")
 
 
 def test_warm_start_from_a_run_and_from_a_pretrained_folder(tmp_path, tiny_run):
