@@ -266,18 +266,9 @@ def main(argv):
     stats = None
     if os.path.isfile(config_path):
         previous = run_config.read_run_config(model_dir)
-        before = dict(previous["flags"], lr_schedule=previous.get(
-            "lr_schedule", run_config.lr_schedule_record(previous["flags"])),
-            validation_protocol=run_config.validation_protocol(previous["flags"]),
-            train_phases=run_config.train_phases(previous["flags"]),
-            weight_decay=run_config.weight_decay(previous["flags"]))
-        now = dict(flag_values, lr_schedule=lr_schedule,
-                   validation_protocol=run_config.validation_protocol(flag_values),
-                   train_phases=run_config.train_phases(flag_values),
-                   weight_decay=run_config.weight_decay(flag_values))
-        changed = [k for k in run_config.RESUME_KEYS + ("lr_schedule", "validation_protocol",
-                                                        "train_phases", "weight_decay")
-                   if before.get(k) != now.get(k)]
+        before = run_config.resume_settings(previous["flags"], previous.get("lr_schedule"))
+        now = run_config.resume_settings(flag_values, lr_schedule)
+        changed = [k for k in before if before[k] != now[k]]
         if changed:
             raise app.UsageError(
                 f"{model_dir} holds a run with different settings ("

@@ -15,7 +15,7 @@ import warnings
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
            "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "train_phases",
-           "weight_decay",
+           "weight_decay", "resume_settings",
            "BEST_VALIDATION", "validation_history", "best_validation_step", "resolve_checkpoint_spec",
            "evaluated_steps", "resolve_checkpoint_steps", "named_steps", "last_checkpoint",
            "record_path",
@@ -65,6 +65,19 @@ def weight_decay(flags):
     records written before the flag existed read as 0.0, the paper's Adam.
     Compared on resume."""
     return float(flags.get("weight_decay") or 0.0)
+
+
+def resume_settings(flags, lr_schedule=None):
+    """What must match to resume into a run, from its flags (a dict): the
+    ``RESUME_KEYS`` as recorded, plus the learning-rate schedule (``lr_schedule``,
+    the record's stored one, else ``lr_schedule_record``), the validation
+    protocol, the training phases and the weight decay as the readers above give
+    them, so a record written before a flag existed reads as its default."""
+    settings = {k: flags.get(k) for k in RESUME_KEYS}
+    settings.update(lr_schedule=lr_schedule or lr_schedule_record(flags),
+                    validation_protocol=validation_protocol(flags),
+                    train_phases=train_phases(flags), weight_decay=weight_decay(flags))
+    return settings
 
 
 def lr_schedule_record(flags):

@@ -75,8 +75,7 @@ def adam_optimizer(model, learning_rate=5e-5, weight_decay=0.0):
     decoupled decay ``w <- w - learning_rate * weight_decay * w`` before each
     step (Loshchilov & Hutter, ICLR 2019), unlike Eq. 10's L2 term, whose
     gradient Adam rescales with the data's. It shrinks the weights of Eq. 10's
-    term (``model.l2_weights()``: the kernels; without that method, every
-    trainable weight whose path lacks "bias"); the rest are not decayed. The
+    term (``model.l2_weights()``: the kernels); the rest are not decayed. The
     decay follows a learning-rate schedule's current value.
     """
     weight_decay = float(weight_decay)
@@ -88,9 +87,7 @@ def adam_optimizer(model, learning_rate=5e-5, weight_decay=0.0):
     else:
         optimizer = keras.optimizers.AdamW(learning_rate=learning_rate,
                                            weight_decay=weight_decay)
-        decayed = (model.l2_weights() if hasattr(model, "l2_weights")
-                   else [w for w in variables if "bias" not in w.path])
-        decayed_ids = {id(w) for w in decayed}
+        decayed_ids = {id(w) for w in model.l2_weights()}
         optimizer.exclude_from_weight_decay(
             var_list=[w for w in variables if id(w) not in decayed_ids])
     optimizer.build(variables)
@@ -284,9 +281,6 @@ class Trainer:
                  jit_compile=False, log=None, init_weights=None, keep_evaluated=True,
                  eval_shards=1, weight_decay=0.0):
         self.sampler = sampler
-        if not float(weight_decay) >= 0:
-            raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
-        self.weight_decay = float(weight_decay)
         if int(eval_shards) < 1:
             raise ValueError(f"eval_shards must be >= 1, got {eval_shards}")
         self.eval_shards = int(eval_shards)
@@ -314,7 +308,7 @@ class Trainer:
         with self.strategy.scope():
             self.model = model_fn()
             self.model.build((None, observed_frames, sampler.num_dims))
-            self.optimizer = adam_optimizer(self.model, learning_rate, self.weight_decay)
+            self.optimizer = adam_optimizer(self.model, learning_rate, weight_decay)
             self.step = tf.Variable(0, dtype=tf.int64, trainable=False, name="step")
         # Dropout's random-generator states are variables too but not weights;
         # checkpointing them makes a resumed run draw the same masks.
