@@ -54,16 +54,6 @@ _PLOT_WINDOWS = flags.DEFINE_string("plot_windows", "0", "Comma list of window i
 _CACHE_DIR = flags.DEFINE_string("cache_dir", None, "Parse cache (default ~/.cache/cha_tf).")
 
 
-def _atomic_write(path, text):
-    import tempfile
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
@@ -82,6 +72,7 @@ def main(argv):
 
     import data_utils
     from data_utils import report
+    from data_utils.files import atomic_write
 
     stats, predictor, model_name, dataset_name = None, None, None, _DATASET.value
     averaged_steps = []  # --checkpoint=A,B,... or A-B: the steps whose weights are averaged
@@ -180,10 +171,10 @@ def main(argv):
         result["baselines"] = {"zero_velocity": {"actions": zv["actions"], "average": zv["average"]}}
     print(report.render_terminal(result, baselines), flush=True)
     if _OUTPUT_JSON.value:
-        _atomic_write(_OUTPUT_JSON.value, json.dumps(result, indent=1))
+        atomic_write(_OUTPUT_JSON.value, json.dumps(result, indent=1))
         print(f"wrote {_OUTPUT_JSON.value}")
     if _OUTPUT_MD.value:
-        _atomic_write(_OUTPUT_MD.value, report.render_markdown(result, baselines))
+        atomic_write(_OUTPUT_MD.value, report.render_markdown(result, baselines))
         print(f"wrote {_OUTPUT_MD.value}")
     if _PLOT_DIR.value:
         from data_utils import plots

@@ -5,13 +5,15 @@ Flags map onto library calls only: ``data_utils.load_dataset`` for the data,
 the same command to resume from the last checkpoint in ``--model_dir``.
 """
 
+import math
 import os
 import sys
 import time
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+from cha_tf import cli
+
 FLAGS = flags.FLAGS
 
 _DATASET = flags.DEFINE_enum("dataset", "h36m", ["h36m", "cmu", "synthetic"], "Dataset to train on.")
@@ -114,6 +116,10 @@ _SYNTHETIC_SEED = flags.DEFINE_integer("synthetic_seed", 0, "Seed of the synthet
 def _validate():
     """Contradictory or out-of-range flags fail before any work starts."""
     errors = []
+    module = sys.modules[__name__]
+    for flag in FLAGS.get_flags_for_module(module):
+        if isinstance(flag.value, float) and not math.isfinite(flag.value):
+            errors.append(f"--{flag.name}={flag.value} must be a finite number")
     if not _MODEL_DIR.value:
         errors.append("--model_dir is required")
     if _DATASET.value != "synthetic" and not _DATA_DIR.value:
@@ -165,8 +171,12 @@ def _validate():
     if _INTER_OP_THREADS.value < -1:
         errors.append(f"--inter_op_threads={_INTER_OP_THREADS.value} must be >= -1 "
                       "(-1: automatic, 0: TensorFlow's default)")
+    import data_utils
+    try:
+        data_utils.parse_actions(_ACTIONS.value, _DATASET.value)
+    except ValueError as e:
+        errors.append(str(e))
     if _VALIDATION.value:
-        import data_utils
         try:
             data_utils.parse_validation(_VALIDATION.value, _DATASET.value)
         except ValueError as e:
@@ -263,7 +273,19 @@ def main(argv):
     lr_schedule = run_config.lr_schedule_record(flag_values)
     config_path = os.path.join(model_dir, run_config.CONFIG_FILE)
     stats_path = os.path.join(model_dir, run_config.STATS_FILE)
-    stats = None
+    stats, previous = None, None
+    # One process per run directory, held from before its records are read
+    # until this process ends (the Trainer takes the same lock).
+    from cha_tf import run_dir
+    from cha_tf.training import worker_info
+    if worker_info()[2]:
+        run_dir.acquire(model_dir, what=f"--model_dir={_MODEL_DIR.value}")
+    if not os.path.isfile(config_path) and run_dir.checkpoint_files(
+            os.path.join(model_dir, "checkpoints")):
+        raise run_dir.RunDirectoryError(
+            f"--model_dir={_MODEL_DIR.value} holds checkpoints but no {run_config.CONFIG_FILE}, so "
+            "the settings they were trained with are unknown; put it back to resume, or move "
+            "the directory away to start over")
     if os.path.isfile(config_path):
         previous = run_config.read_run_config(model_dir)
         before = run_config.resume_settings(previous["flags"], previous.get("lr_schedule"))
@@ -322,7 +344,7 @@ def main(argv):
                                                    model_name="CHA (this run)")
 
     init_weights, init_record = _initial_weights(model_kwargs, model_dir)
-    if init_record is None and os.path.isfile(config_path):
+    if init_record is None and previous is not None:
         init_record = previous.get("init_from")
     trainer = Trainer(lambda: CHA(**model_kwargs), sampler, model_dir, init_weights=init_weights,
                       learning_rate=learning_rate_schedule(**lr_schedule),
@@ -338,17 +360,21 @@ def main(argv):
             dataset.stats.save(stats_path)
         commit, dirty = run_config.git_commit()
         written = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        # Every start of the run, with the commit it ran (a resumed run may span several).
+        # Every start of the run, with its commit, flags and command (a resumed
+        # run may span several); "flags" and "command" stay the first start's.
         starts = []
-        if os.path.isfile(config_path):
+        if previous is not None:
             starts = previous.get("starts") or [
                 {"from_step": None, "git_commit": previous.get("git_commit"),
                  "git_dirty": previous.get("git_dirty"), "written": previous.get("written")}]
         latest = trainer.manager.latest_checkpoint
         starts.append({"from_step": run_config.checkpoint_step(latest) if latest else 0,
-                       "git_commit": commit, "git_dirty": dirty, "written": written})
+                       "git_commit": commit, "git_dirty": dirty, "written": written,
+                       "flags": flag_values, "command": sys.argv})
+        first = previous or {"flags": flag_values, "command": sys.argv}
         run_config.write_json_atomic(config_path, {
-            "flags": flag_values, "command": sys.argv, "model": trainer.model.get_config(),
+            "flags": first["flags"], "command": first["command"],
+            "model": trainer.model.get_config(),
             "package_version": cha_tf.__version__, "git_commit": commit, "git_dirty": dirty,
             "tensorflow": tf.__version__, "keras": keras.__version__,
             "train_files": dataset.train_names, "missing_files": dataset.missing_files,
@@ -393,4 +419,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -10,8 +10,9 @@ data.
 import json
 import os
 import subprocess
-import tempfile
 import warnings
+
+from data_utils.files import atomic_write
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
            "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "train_phases",
@@ -34,12 +35,8 @@ RESUME_KEYS = ("dataset", "actions", "batch", "lr", "eta", "l2", "dropout", "see
 
 
 def write_json_atomic(path, obj):
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2, sort_keys=True)
-    os.replace(tmp, path)
+    """``obj`` as indented JSON at ``path``, atomically (``data_utils.files.atomic_write``)."""
+    atomic_write(path, json.dumps(obj, indent=2, sort_keys=True))
 
 
 def validation_protocol(flags):

@@ -23,6 +23,7 @@ import keras
 import tensorflow as tf
 from tensorflow.core.protobuf import trackable_object_graph_pb2
 
+from cha_tf import run_dir
 from cha_tf.pretrained import assign_weights
 from cha_tf.predictors import keras_predictor
 from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl, read_jsonl
@@ -202,13 +203,15 @@ def checkpoint_root_children(path):
     return {child.local_name for child in graph.nodes[0].children}
 
 
-def restore_latest(checkpoint, manager, log=print, optional=("seed_states",)):
+def restore_latest(checkpoint, manager, log=print, optional=("seed_states",),
+                   on_unreadable=None):
     """Restore the newest readable checkpoint; returns its path or None.
 
     A checkpoint that cannot be read (e.g. the machine died while it was being
-    copied elsewhere, or a file was truncated) is reported and skipped in favour
-    of the one before it. Children named in ``optional`` (dropout RNG states)
-    may be absent from checkpoints written by older versions.
+    copied elsewhere, or a file was truncated) is reported, passed to
+    ``on_unreadable`` (if given) and skipped in favour of the one before it.
+    Children named in ``optional`` (dropout RNG states) may be absent from
+    checkpoints written by older versions.
     """
     children = checkpoint._trackable_children()  # pylint: disable=protected-access
     required = tf.train.Checkpoint(**{k: v for k, v in children.items()
@@ -234,7 +237,9 @@ def restore_latest(checkpoint, manager, log=print, optional=("seed_states",)):
         # requested") from TF's checkpoint reader, not an OpError.
         except (tf.errors.OpError, AssertionError, ValueError, IndexError) as e:
             log(f"warning: checkpoint {path} is unreadable ({type(e).__name__}: "
-                f"{str(e).splitlines()[0][:200]}); trying the previous one")
+                f"{(str(e).splitlines() or [''])[0][:200]}); trying the previous one")
+            if on_unreadable is not None:
+                on_unreadable(path)
     return None
 
 
@@ -316,11 +321,13 @@ class Trainer:
         self.seed_states = [v for v in self.model.variables if id(v) not in weight_ids]
         self.checkpoint = tf.train.Checkpoint(model=self.model, optimizer=self.optimizer,
                                               step=self.step, seed_states=self.seed_states)
-        ckpt_dir = os.path.join(model_dir, "checkpoints")
-        if not self.is_chief:  # other workers keep their own copy
-            ckpt_dir = os.path.join(model_dir, f"worker-{self.worker_index}", "checkpoints")
-        self.manager = tf.train.CheckpointManager(self.checkpoint, ckpt_dir,
-                                                  max_to_keep=max_to_keep)
+        # Other workers keep their own copy, in a folder of their own.
+        own_dir = model_dir if self.is_chief else os.path.join(
+            model_dir, f"worker-{self.worker_index}")
+        self.run_lock = run_dir.acquire(own_dir, what=own_dir)
+        run_dir.remove_leftovers(own_dir, self.log)
+        self.max_to_keep = max_to_keep
+        self._open_manager(os.path.join(own_dir, "checkpoints"))
         self._train_step = self._make_train_step(jit_compile)
 
     # ----------------------------------------------------------------- input
@@ -395,16 +402,36 @@ class Trainer:
                 pass
         return previous
 
+    def _open_manager(self, ckpt_dir):
+        """The checkpoint manager of ``ckpt_dir``, after making its state file name
+        the checkpoints on disk (``run_dir.repair_checkpoint_state``)."""
+        run_dir.repair_checkpoint_state(ckpt_dir, self.log)
+        self.manager = tf.train.CheckpointManager(self.checkpoint, ckpt_dir,
+                                                  max_to_keep=self.max_to_keep)
+
     # ------------------------------------------------------------- running
     def restore(self):
-        path = restore_latest(self.checkpoint, self.manager, self.log)
+        """Restore the newest readable checkpoint (setting aside unreadable ones, so
+        that no ``ckpt-N`` is ever written over), or the initial weights."""
+        unreadable = []
+        had_checkpoints = list(self.manager.checkpoints)
+        path = restore_latest(self.checkpoint, self.manager, self.log,
+                              on_unreadable=unreadable.append)
+        if path and unreadable:
+            # Newer than the one resumed from: kept aside, so that the steps
+            # trained again never write over them, and not read again.
+            for bad in unreadable:
+                run_dir.set_aside_unreadable(bad, self.log)
+            self._open_manager(self.manager.directory)
         if path:
             self.log(f"resumed from {path} at step {int(self.step.numpy())}")
             if self.init_weights is not None:
                 self.log("note: the run has checkpoints, so its initial weights are not used")
-        elif self.manager.checkpoints:
-            raise RuntimeError(
-                f"no readable checkpoint in {self.manager.directory}; move it away to start over")
+        elif had_checkpoints:
+            # Left exactly as they are: starting over beside them would delete them.
+            raise run_dir.RunDirectoryError(
+                f"no readable checkpoint in {self.manager.directory}; move it away to start "
+                "over (or use another --model_dir)")
         elif self.init_weights is not None:
             assign_weights(self.model, self.init_weights, "the initial weights")
         return path
@@ -415,8 +442,13 @@ class Trainer:
         return float(lr.numpy() if hasattr(lr, "numpy") else lr)
 
     def save(self):
-        path = self.manager.save(checkpoint_number=int(self.step.numpy()))
-        return path
+        """Checkpoint the current step; never over an existing ``ckpt-N``."""
+        step = int(self.step.numpy())
+        target = os.path.join(self.manager.directory, f"ckpt-{step}")
+        if tf.io.gfile.exists(target + ".index"):
+            raise run_dir.RunDirectoryError(
+                f"{target} exists already and would be written over; move it away first")
+        return self.manager.save(checkpoint_number=step)
 
     def _keep_weights(self, step):
         prefix = os.path.join(self.manager.directory, EVALUATED_DIR, f"ckpt-{int(step)}")

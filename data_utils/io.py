@@ -14,11 +14,12 @@ new key, so a stale cache is never read.
 import hashlib
 import io
 import os
-import tempfile
 import warnings
 import zipfile
 
 import numpy as np
+
+from data_utils.files import atomic_write
 
 __all__ = ["DataError", "MotionSource", "read_motion", "default_cache_dir"]
 
@@ -207,11 +208,9 @@ def read_motion(source, name, ncols, cache_dir=None):
     arr = parse_motion_bytes(source.read_bytes(name), ncols, source.describe(name))
     if cache_file:
         try:
-            os.makedirs(os.path.dirname(cache_file), exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=os.path.dirname(cache_file), suffix=".tmp")
-            with os.fdopen(fd, "wb") as f:
-                np.save(f, arr, allow_pickle=False)
-            os.replace(tmp, cache_file)
+            buffer = io.BytesIO()
+            np.save(buffer, arr, allow_pickle=False)
+            atomic_write(cache_file, buffer.getvalue())
         except OSError as e:  # a read-only home is not fatal
             warnings.warn(f"could not write parse cache {cache_file}: {e}")
     return arr

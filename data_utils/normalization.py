@@ -7,7 +7,6 @@ at the full 50 Hz rate; dims with std < 1e-4 are dropped (54 remain for H3.6M,
 
 import json
 import os
-import tempfile
 
 import numpy as np
 
@@ -73,11 +72,8 @@ class NormStats:
 
     def save(self, path):
         """Write JSON atomically (a crash never leaves a half-written file)."""
-        folder = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(self.to_dict(), f)
-        os.replace(tmp, path)
+        from data_utils.files import atomic_write
+        atomic_write(path, json.dumps(self.to_dict()))
 
     @classmethod
     def load(cls, path):

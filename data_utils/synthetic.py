@@ -12,13 +12,14 @@ model that infers phase and tempo from the observed frames beats repeating the
 last frame by a wide margin.
 """
 
+import io
 import os
-import tempfile
 
 import numpy as np
 
 from cha_tf.skeleton import H36M
 from data_utils import h36m
+from data_utils.files import atomic_write
 
 __all__ = ["SYNTHETIC_ACTIONS", "SUBJECTS", "write_synthetic", "synthetic_root"]
 
@@ -66,10 +67,9 @@ def write_synthetic(root, seed=0, num_frames=700):
                 frames[:, moving] += motion
                 frames[:, 0:3] = 100.0 * motion[:, :3]  # root position, in mm
                 path = os.path.join(sub_dir, f"{action}_{sub}.txt")
-                fd, tmp = tempfile.mkstemp(dir=sub_dir, suffix=".tmp")
-                with os.fdopen(fd, "w") as f:
-                    np.savetxt(f, frames, fmt="%.7f", delimiter=",")
-                os.replace(tmp, path)
+                text = io.StringIO()
+                np.savetxt(text, frames, fmt="%.7f", delimiter=",")
+                atomic_write(path, text.getvalue())
     return os.path.join(root, h36m.TOP)
 
 
