@@ -17,7 +17,10 @@ import sys
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+from cha_tf import cli
+from cha_tf.checkpoint_spec import define_checkpoint_flag
+
+cli.define_verbose()
 
 _DATASET = flags.DEFINE_enum("dataset", None, ["h36m", "cmu", "synthetic"],
                              "Dataset (default: the trained model's own).")
@@ -33,8 +36,8 @@ _VALIDATION = flags.DEFINE_string(
 _BASELINE = flags.DEFINE_enum("baseline", None, ["zero_velocity"],
                               "Score a baseline instead of a model.")
 _MODEL_DIR = flags.DEFINE_string("model_dir", None, "A train.py run directory.")
-_CHECKPOINT = flags.DEFINE_string(
-    "checkpoint", None, "Step N of the run (default latest), best_validation (the evaluated "
+_CHECKPOINT = define_checkpoint_flag(
+    "Step N of the run (default latest), best_validation (the evaluated "
     "step of lowest validation error of a run trained with --validation), or a comma list of "
     "steps and A-B ranges (every evaluated step from A to B): the mean of their weights "
     "(stochastic weight averaging) is scored, and written nowhere.")
@@ -52,6 +55,22 @@ _PLOT_ACTIONS = flags.DEFINE_string("plot_actions", "walking",
                                     "Comma list of actions to draw (with --plot_dir).")
 _PLOT_WINDOWS = flags.DEFINE_string("plot_windows", "0", "Comma list of window indices to draw.")
 _CACHE_DIR = flags.DEFINE_string("cache_dir", None, "Parse cache (default ~/.cache/cha_tf).")
+_ALLOW_OTHER_DATASET = flags.DEFINE_bool(
+    "allow_other_dataset", False, "Score a model on another dataset than the one it was trained "
+    "on (e.g. a synthetic-trained run on Human3.6M, whose files have the same format); "
+    "without it eval.py refuses, since the numbers would not be those of the model's task.")
+
+
+def _plot_windows():
+    """``--plot_windows`` as window indices; a UsageError before any scoring."""
+    try:
+        windows = [int(w) for w in _PLOT_WINDOWS.value.split(",") if w.strip()]
+    except ValueError:
+        raise app.UsageError(f"--plot_windows={_PLOT_WINDOWS.value}: expected a comma list of "
+                             "window indices, e.g. 0,3") from None
+    if any(w < 0 for w in windows):
+        raise app.UsageError(f"--plot_windows={_PLOT_WINDOWS.value}: indices must be >= 0")
+    return windows
 
 
 def main(argv):
@@ -69,6 +88,7 @@ def main(argv):
                              "built in: export it with --precision)")
     if _BASELINE.value and not _DATASET.value:
         raise app.UsageError("--baseline needs --dataset")
+    windows = _plot_windows() if _PLOT_DIR.value else []
 
     import data_utils
     from data_utils import report
@@ -130,15 +150,20 @@ def main(argv):
         if dataset_name and data_utils.dataset_family(dataset_name) != data_utils.dataset_family(trained_on):
             raise app.UsageError(
                 f"the model was trained on {trained_on}; --dataset={dataset_name} does not match")
+        if dataset_name and dataset_name != trained_on and not _ALLOW_OTHER_DATASET.value:
+            raise app.UsageError(
+                f"the model was trained on {trained_on}; --dataset={dataset_name} is another "
+                "dataset (pass --allow_other_dataset to score it there anyway)")
         dataset_name = dataset_name or trained_on
     if dataset_name != "synthetic" and not _DATA_DIR.value:
         raise app.UsageError(f"--data_dir is required for --dataset={dataset_name}")
 
-    if _VALIDATION.value:
-        try:
+    try:
+        data_utils.parse_actions(_ACTIONS.value, dataset_name)
+        if _VALIDATION.value:
             data_utils.parse_validation(_VALIDATION.value, dataset_name)
-        except ValueError as e:
-            raise app.UsageError(str(e)) from None
+    except ValueError as e:
+        raise app.UsageError(str(e)) from None
 
     dataset = data_utils.load_dataset(dataset_name, _DATA_DIR.value, actions=_ACTIONS.value,
                                       protocol=_PROTOCOL.value, stats=stats,
@@ -179,7 +204,6 @@ def main(argv):
     if _PLOT_DIR.value:
         from data_utils import plots
         os.makedirs(_PLOT_DIR.value, exist_ok=True)
-        windows = [int(w) for w in _PLOT_WINDOWS.value.split(",") if w.strip()]
         split = "" if dataset.split == "test" else f"_{dataset.split}"
         for action in [a.strip() for a in _PLOT_ACTIONS.value.split(",") if a.strip()]:
             if action not in dataset.test:
@@ -215,4 +239,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

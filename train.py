@@ -15,6 +15,7 @@ from absl import app, flags
 from cha_tf import cli
 
 FLAGS = flags.FLAGS
+cli.define_verbose()
 
 _DATASET = flags.DEFINE_enum("dataset", "h36m", ["h36m", "cmu", "synthetic"], "Dataset to train on.")
 _DATA_DIR = flags.DEFINE_string(

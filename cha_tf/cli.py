@@ -9,6 +9,7 @@ Unexpected errors keep their traceback. TensorFlow's C++ start-up lines
 is set by the user.
 """
 
+import errno
 import os
 import sys
 
@@ -19,9 +20,14 @@ from absl import app, flags  # noqa: E402
 __all__ = ["run", "expected_errors", "USAGE_EXIT"]
 
 USAGE_EXIT = 2
-_VERBOSE = flags.DEFINE_bool(
-    "verbose", False, "Show the traceback of expected errors (bad data, flags, run directory, "
-    "checkpoint) too, not only their one-line message.")
+VERBOSE_HELP = ("Show the traceback of expected errors (bad data, flags, run directory, "
+                "checkpoint) too, not only their one-line message.")
+
+
+def define_verbose():
+    """``--verbose``, defined once by each command (``run`` does it if the command did not)."""
+    if "verbose" not in flags.FLAGS:
+        flags.DEFINE_bool("verbose", False, VERBOSE_HELP)
 
 
 def expected_errors():
@@ -41,8 +47,17 @@ def _parse_flags(argv):
         sys.exit(USAGE_EXIT)
 
 
+def _report(error):
+    if flags.FLAGS.verbose:
+        import traceback
+        traceback.print_exc()
+    print(f"error: {error}", file=sys.stderr, flush=True)
+    return USAGE_EXIT
+
+
 def run(main, argv=None):
     """``absl.app.run(main)`` with the error handling above."""
+    define_verbose()
     def wrapped(args):
         from absl import logging
         if not flags.FLAGS["verbosity"].present:  # TensorFlow's INFO lines, e.g. the saver's
@@ -50,10 +65,10 @@ def run(main, argv=None):
         try:
             return main(args)
         except expected_errors() as e:
-            if _VERBOSE.value:
-                import traceback
-                traceback.print_exc()
-            print(f"error: {e}", file=sys.stderr, flush=True)
-            return USAGE_EXIT
+            return _report(e)
+        except OSError as e:
+            if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+                raise
+            return _report(e)
 
     app.run(wrapped, argv=argv, flags_parser=_parse_flags)

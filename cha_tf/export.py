@@ -24,7 +24,10 @@ import shutil
 import tempfile
 
 import numpy as np
-import tensorflow as tf
+
+if __name__ == "__main__":  # quiet TensorFlow's C++ start-up lines (cha_tf.cli)
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+import tensorflow as tf  # noqa: E402
 
 __all__ = ["ServingModule", "export_model", "export_run", "next_version", "read_metadata"]
 
@@ -74,17 +77,31 @@ class ServingModule(tf.Module):
                                               input_signature=[norm_spec])
 
     def _check(self, tensor, name, dims):
-        """Runtime shape check: a concrete signature does not verify shapes itself."""
-        shape = tf.shape(tensor)
-        expected = f"[batch, {self.observed_frames_value}, {dims}]"
-        checks = [
-            tf.debugging.assert_equal(tf.rank(tensor), 3, message=f"{name} must have rank 3 {expected}"),
-            tf.debugging.assert_equal(shape[1], self.observed_frames_value,
-                                      message=f"{name} must be {expected}: wrong number of frames"),
-            tf.debugging.assert_equal(shape[2], dims,
-                                      message=f"{name} must be {expected}: wrong number of dims"),
-        ]
-        with tf.control_dependencies(checks):
+        """Runtime checks (a concrete signature does not verify shapes itself): rank,
+        frames and dims, each error saying ``NAME must be [batch, 50, D]``, then
+        finite values, the error naming the first sample with NaN or inf."""
+        expected = f"{name} must be [batch, {self.observed_frames_value}, {dims}]"
+        rank = tf.rank(tensor)
+        rank_check = tf.debugging.Assert(
+            tf.equal(rank, 3), [f"{expected}; got a tensor of rank", rank, "and shape",
+                                tf.shape(tensor)])
+        with tf.control_dependencies([rank_check]):
+            # Read only after the rank check, so that a tensor of another rank
+            # fails with that message rather than an out-of-bounds shape index.
+            shape = tf.shape(tensor)
+            size_checks = [
+                tf.debugging.Assert(tf.equal(shape[1], self.observed_frames_value),
+                                    [f"{expected}: wrong number of frames; got shape", shape]),
+                tf.debugging.Assert(tf.equal(shape[2], dims),
+                                    [f"{expected}: wrong number of dims; got shape", shape])]
+        with tf.control_dependencies(size_checks):
+            bad = tf.reduce_any(tf.logical_not(tf.math.is_finite(tensor)), axis=[1, 2])
+            finite_check = tf.debugging.Assert(
+                tf.logical_not(tf.reduce_any(bad)),
+                [f"{name} must be finite: NaN or inf in sample",
+                 tf.argmax(tf.cast(bad, tf.int32), output_type=tf.int32),
+                 "(0-based) of the batch"])
+        with tf.control_dependencies([finite_check]):
             return tf.identity(tensor)
 
     def _serve(self, seed):
@@ -197,11 +214,14 @@ if __name__ == "__main__":
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
     flags.DEFINE_string("export_dir", None, "Export base folder (TF Serving's model base path).")
     flags.DEFINE_integer("version", None, "Version number (default: next free integer).")
-    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest), or "
-                        "best_validation (a run trained with --validation).")
+    from cha_tf import cli
+    from cha_tf.checkpoint_spec import define_checkpoint_flag
+    define_checkpoint_flag("Checkpoint step (default: latest), best_validation (a run trained "
+                           "with --validation), or a comma list of steps and A-B ranges whose "
+                           "weights are averaged, as eval.py --checkpoint.")
     from cha_tf.model import PRECISIONS
     flags.DEFINE_enum("precision", None, list(PRECISIONS),
                       "Compute precision of the served graph (default: the run's).")
     flags.DEFINE_bool("jit_compile", False, "XLA-compile the forecast in the served graph.")
     FLAGS = flags.FLAGS
-    app.run(main)
+    cli.run(main)

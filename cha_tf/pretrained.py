@@ -125,8 +125,6 @@ def average_checkpoints(model_dir, steps, model_overrides=None):
     Returns ``(model, stats_dict, config, checkpoint_paths)`` like
     ``run_config.load_run``, the model holding the mean weights.
     """
-    import tensorflow as tf
-
     from cha_tf import run_config
     if is_pretrained(model_dir):
         raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); averaging "
@@ -140,9 +138,8 @@ def average_checkpoints(model_dir, steps, model_overrides=None):
     paths = [run_config.checkpoint_path(model_dir, s) for s in steps]
     model, stats, config, _ = run_config.load_run(model_dir, paths[0], model_overrides)
     sums = {weight_key(v): np.asarray(v.numpy(), np.float64) for v in model.weights}
-    restorer = tf.train.Checkpoint(model=model)
     for path in paths[1:]:
-        restorer.restore(path).expect_partial().assert_existing_objects_matched()
+        run_config.restore_weights(model, path)
         for v in model.weights:
             sums[weight_key(v)] += np.asarray(v.numpy(), np.float64)
     assign_weights(model, {k: total / len(paths) for k, total in sums.items()},
@@ -195,14 +192,16 @@ def main(argv):
 if __name__ == "__main__":
     from absl import app, flags
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
-    flags.DEFINE_string("checkpoint", None, "Checkpoint step (default: latest), best_validation "
-                        "(a run trained with --validation), or a comma list of steps and A-B "
-                        "ranges (every evaluated step from A to B) whose weights are averaged "
-                        "(stochastic weight averaging).")
+    from cha_tf import cli
+    from cha_tf.checkpoint_spec import define_checkpoint_flag
+    define_checkpoint_flag("Checkpoint step (default: latest), best_validation "
+                           "(a run trained with --validation), or a comma list of steps and A-B "
+                           "ranges (every evaluated step from A to B) whose weights are averaged "
+                           "(stochastic weight averaging).")
     flags.DEFINE_string("output_dir", None, "The pretrained folder to create.")
     flags.DEFINE_enum("dtype", "float16", ["float16", "float32"], "Stored weight precision.")
     from cha_tf.model import PRECISIONS
     flags.DEFINE_enum("precision", None, list(PRECISIONS),
                       "Compute precision of the folder's model (default: the run's own).")
     FLAGS = flags.FLAGS
-    app.run(main)
+    cli.run(main)

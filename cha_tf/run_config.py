@@ -12,6 +12,7 @@ import os
 import subprocess
 import warnings
 
+from cha_tf.checkpoint_spec import BEST_VALIDATION, CheckpointError, range_part
 from data_utils.files import atomic_write
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
@@ -165,12 +166,6 @@ def _no_repeats(spec, steps):
     return steps
 
 
-def _range_part(part):
-    """``"A-B"`` -> ``(A, B)``; anything else -> None."""
-    first, dash, last = part.partition("-")
-    return (int(first), int(last)) if dash and first.isdigit() and last.isdigit() else None
-
-
 def _steps_in(folder):
     """The steps of the ``ckpt-N`` checkpoints in ``folder``."""
     import tensorflow as tf
@@ -199,7 +194,7 @@ def resolve_checkpoint_steps(model_dir, spec):
         return [best_validation_step(model_dir)[0]]
     steps, evaluated = [], None
     for part in [p.strip() for p in str(spec or "").split(",") if p.strip()]:
-        span = _range_part(part)
+        span = range_part(part)
         if part.isdigit():
             steps.append(int(part))
         elif span:
@@ -224,7 +219,7 @@ def named_steps(model_dir, spec):
     ``A,B``, ``A-B``, or any comma list), else None: the latest checkpoint
     (None), ``best_validation`` or a checkpoint path, for ``load_run``."""
     text = str(spec or "").strip()
-    if not ("," in text or text.isdigit() or _range_part(text)):
+    if not ("," in text or text.isdigit() or range_part(text)):
         return None
     from cha_tf import pretrained
     if pretrained.is_pretrained(model_dir):
@@ -293,7 +288,6 @@ def trained_on(config, names):
     return [n for n in files if n in names], complete
 
 
-BEST_VALIDATION = "best_validation"
 HISTORY_FILE = "eval_history.jsonl"
 
 
@@ -456,9 +450,42 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         path = checkpoint_path(model_dir, int(checkpoint))
     else:
         path = str(checkpoint)
-    tf.train.Checkpoint(model=model).restore(path).expect_partial().assert_existing_objects_matched()
+    restore_weights(model, path, model_dir, offer_previous=checkpoint is None)
     _check_stats(model_dir, stats, model)
     return model, stats, config, path
+
+
+def _readable(model, path):
+    import tensorflow as tf
+    try:
+        tf.train.Checkpoint(model=model).restore(path).expect_partial() \
+            .assert_existing_objects_matched()
+        return None
+    # A truncated data file raises IndexError ("Read less bytes than
+    # requested") from TF's checkpoint reader, not an OpError.
+    except (tf.errors.OpError, AssertionError, ValueError, IndexError) as e:
+        return e
+
+
+def restore_weights(model, path, model_dir=None, offer_previous=False):
+    """Restore ``model``'s weights from checkpoint ``path``; a checkpoint that cannot
+    be read is a ``CheckpointError`` naming it (with ``offer_previous``, also
+    the newest earlier step of ``model_dir`` that reads, as train.py's resume
+    falls back to it)."""
+    error = _readable(model, path)
+    if error is None:
+        return path
+    why = f"{type(error).__name__}: {(str(error).splitlines() or [''])[0][:160]}"
+    message = f"checkpoint {path} is unreadable ({why})"
+    step = checkpoint_step(path)
+    if offer_previous and model_dir and step is not None:
+        for earlier in reversed([s for s in available_steps(model_dir) if s < step]):
+            if _readable(model, checkpoint_path(model_dir, earlier)) is None:
+                message += f"; the previous readable one is step {earlier} (--checkpoint={earlier})"
+                break
+        else:
+            message += "; no earlier checkpoint of the run reads either"
+    raise CheckpointError(message)
 
 
 def _check_stats(model_dir, stats, model):

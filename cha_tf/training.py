@@ -448,7 +448,15 @@ class Trainer:
         if tf.io.gfile.exists(target + ".index"):
             raise run_dir.RunDirectoryError(
                 f"{target} exists already and would be written over; move it away first")
-        return self.manager.save(checkpoint_number=step)
+        try:
+            return self.manager.save(checkpoint_number=step)
+        except tf.errors.OpError as e:  # e.g. ResourceExhaustedError: the disk is full
+            run_dir.remove_leftovers(os.path.dirname(self.manager.directory), self.log)
+            why = (e.message.splitlines() or [""])[0].rsplit(";", 1)[-1].strip() or type(e).__name__
+            raise run_dir.RunDirectoryError(
+                f"could not write checkpoint {target} ({why}); the last complete one is "
+                f"{self.manager.latest_checkpoint or 'none'}: make room and rerun the same "
+                "command to resume") from None
 
     def _keep_weights(self, step):
         prefix = os.path.join(self.manager.directory, EVALUATED_DIR, f"ckpt-{int(step)}")

@@ -283,17 +283,13 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
     actions = parse_actions(actions, name) if isinstance(actions, (str, type(None))) else tuple(actions)
     holdout = parse_validation(validation, name)
     if name == "synthetic":
-        from data_utils.synthetic import synthetic_root, write_synthetic
-        if data_dir:
-            if not os.path.isdir(os.path.join(data_dir, h36m.TOP)):
-                write_synthetic(data_dir, seed=synthetic_seed)
-            root = data_dir
-        else:
-            root = synthetic_root(synthetic_seed, cache_dir)
+        # Generated only into the cache; a data_dir must hold a generated copy.
+        from data_utils.synthetic import synthetic_root
+        root = data_dir or synthetic_root(synthetic_seed, cache_dir)
     else:
         root = data_dir
     top = cmu.TOP if name == "cmu" else h36m.TOP
-    source = MotionSource(root, top)
+    source = MotionSource(root, top, generated="require" if name == "synthetic" else "refuse")
     skeleton = get_skeleton(name)
     ncols = skeleton.num_dims
     missing = []

@@ -20,7 +20,7 @@ def _write(path, rows):
 def _tiny_h36m(root, frames=400, seed=0):
     """A full H3.6M-layout tree for one action from the synthetic generator."""
     from data_utils.synthetic import write_synthetic
-    return write_synthetic(str(root), seed=seed, num_frames=frames)
+    return write_synthetic(str(root), seed=seed, num_frames=frames, marker=False)
 
 
 def test_folder_and_zip_read_the_same(tmp_path):

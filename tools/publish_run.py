@@ -33,6 +33,9 @@ import tempfile
 
 from absl import app, flags
 
+from cha_tf import cli
+from cha_tf.checkpoint_spec import define_checkpoint_flag
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
@@ -42,8 +45,8 @@ _MODEL_DIR = flags.DEFINE_string("model_dir", None, "The train.py run directory.
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder "
                                 "(not needed for synthetic runs).")
 _OUTPUT_DIR = flags.DEFINE_string("output_dir", None, "The results folder to (re)write.")
-_CHECKPOINT = flags.DEFINE_string(
-    "checkpoint", None, "Step of the run (default: latest), best_validation (the evaluated "
+_CHECKPOINT = define_checkpoint_flag(
+    "Step of the run (default: latest), best_validation (the evaluated "
     "step of lowest validation error, for runs trained with --validation), or a comma list of "
     "steps and A-B ranges (every evaluated step from A to B) whose weights are averaged and "
     "published (stochastic weight averaging; the curves and iteration count run to the last "
@@ -285,4 +288,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)
