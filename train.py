@@ -355,6 +355,9 @@ def main(argv):
                       evaluate_fn=evaluate_fn, strategy=strategy, jit_compile=_JIT.value,
                       keep_evaluated=_KEEP_EVALUATED.value, eval_shards=eval_shards,
                       weight_decay=_WEIGHT_DECAY.value)
+    # Before any record is written: a run whose checkpoints cannot be read is refused
+    # with the directory as it was.
+    resumed_from = trainer.restore()
     if trainer.is_chief:
         os.makedirs(model_dir, exist_ok=True)
         if not os.path.isfile(stats_path):
@@ -368,8 +371,7 @@ def main(argv):
             starts = previous.get("starts") or [
                 {"from_step": None, "git_commit": previous.get("git_commit"),
                  "git_dirty": previous.get("git_dirty"), "written": previous.get("written")}]
-        latest = trainer.manager.latest_checkpoint
-        starts.append({"from_step": run_config.checkpoint_step(latest) if latest else 0,
+        starts.append({"from_step": run_config.checkpoint_step(resumed_from) if resumed_from else 0,
                        "git_commit": commit, "git_dirty": dirty, "written": written,
                        "flags": flag_values, "command": sys.argv})
         first = previous or {"flags": flag_values, "command": sys.argv}
@@ -400,7 +402,7 @@ def main(argv):
           f"replica(s); threads {threads[0] or 'default'}:{threads[1] or 'default'} (intra:inter-op); "
           f"evaluation in {eval_shards} shard(s); model_dir {model_dir}", flush=True)
     try:
-        summary = trainer.run()
+        summary = trainer.run(restored=True)
     except TrainingDiverged as e:
         print(f"error: {e}", file=sys.stderr, flush=True)
         return 1

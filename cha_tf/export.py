@@ -81,19 +81,18 @@ class ServingModule(tf.Module):
         frames and dims, each error saying ``NAME must be [batch, 50, D]``, then
         finite values, the error naming the first sample with NaN or inf."""
         expected = f"{name} must be [batch, {self.observed_frames_value}, {dims}]"
-        rank = tf.rank(tensor)
-        rank_check = tf.debugging.Assert(
-            tf.equal(rank, 3), [f"{expected}; got a tensor of rank", rank, "and shape",
-                                tf.shape(tensor)])
-        with tf.control_dependencies([rank_check]):
-            # Read only after the rank check, so that a tensor of another rank
-            # fails with that message rather than an out-of-bounds shape index.
-            shape = tf.shape(tensor)
-            size_checks = [
-                tf.debugging.Assert(tf.equal(shape[1], self.observed_frames_value),
-                                    [f"{expected}: wrong number of frames; got shape", shape]),
-                tf.debugging.Assert(tf.equal(shape[2], dims),
-                                    [f"{expected}: wrong number of dims; got shape", shape])]
+        # Checked through the runtime shape, padded so that no index is out of
+        # bounds: the signature's static rank 3 lets TensorFlow fold tf.rank()
+        # away, whatever rank a client (TF Serving passes any) sends.
+        shape = tf.shape(tensor)
+        padded = tf.concat([shape, [-1, -1, -1]], axis=0)
+        size_checks = [
+            tf.debugging.Assert(
+                tf.logical_and(tf.equal(tf.size(shape), 3),
+                               tf.equal(padded[1], self.observed_frames_value)),
+                [f"{expected}: wrong rank or wrong number of frames; got shape", shape]),
+            tf.debugging.Assert(tf.equal(padded[2], dims),
+                                [f"{expected}: wrong number of dims; got shape", shape])]
         with tf.control_dependencies(size_checks):
             bad = tf.reduce_any(tf.logical_not(tf.math.is_finite(tensor)), axis=[1, 2])
             finite_check = tf.debugging.Assert(

@@ -524,9 +524,12 @@ class Trainer:
         history = read_jsonl(os.path.join(self.model_dir, HISTORY_FILE))
         return not any(entry.get("step") == step for entry in history)
 
-    def run(self):
-        """Train to ``iterations``; returns a summary dict (``status`` says how it ended)."""
-        self.restore()
+    def run(self, restored=False):
+        """Train to ``iterations``; returns a summary dict (``status`` says how it ended).
+        ``restored``: ``restore()`` was called already (train.py does, to record the
+        step it resumes from before it trains)."""
+        if not restored:
+            self.restore()
         start = int(self.step.numpy())
         catch_up = self._evaluation_missing(start)
         if start >= self.iterations and not catch_up:
