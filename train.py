@@ -216,7 +216,8 @@ def _initial_weights(model_kwargs, model_dir):
     from cha_tf import run_config
     from cha_tf.model import CHA
     from cha_tf.pretrained import weight_key
-    if tf.train.latest_checkpoint(os.path.join(model_dir, "checkpoints")):
+    from cha_tf.run_dir import latest_checkpoint
+    if latest_checkpoint(os.path.join(model_dir, "checkpoints")):
         print(f"note: --init_from is not used: {model_dir} has checkpoints, so the run resumes",
               flush=True)
         return None, None

@@ -216,9 +216,10 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    from absl import app, flags
+    from absl import flags
     flags.DEFINE_enum("dataset", "h36m", ["h36m", "cmu"], "Skeleton to analyse.")
     flags.DEFINE_bool("json", False, "Print JSON instead of a table.")
     flags.DEFINE_bool("keras", True, "Also build the Keras encoders and count their parameters.")
     FLAGS = flags.FLAGS
-    app.run(main)
+    from cha_tf import cli
+    cli.run(main)

@@ -443,7 +443,8 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
     if steps:
         checkpoint = steps[0]  # "N", or a range A-B that holds one evaluated step
     if checkpoint is None:
-        path = tf.train.latest_checkpoint(ckpt_dir)
+        from cha_tf.run_dir import latest_checkpoint
+        path = latest_checkpoint(ckpt_dir)
         if path is None:
             raise FileNotFoundError(f"no checkpoint in {ckpt_dir}")
     elif str(checkpoint).isdigit():

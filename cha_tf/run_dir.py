@@ -26,7 +26,7 @@ from data_utils.files import atomic_write, remove_stale_temporaries
 
 __all__ = ["RunDirectoryError", "RunLock", "LOCK_FILE", "STATE_FILE", "UNREADABLE_DIR",
            "checkpoint_files", "repair_checkpoint_state", "remove_leftovers",
-           "set_aside_unreadable", "acquire"]
+           "set_aside_unreadable", "acquire", "latest_checkpoint"]
 
 LOCK_FILE = ".lock"
 STATE_FILE = "checkpoint"  # tf.train.CheckpointManager's state file
@@ -214,3 +214,11 @@ def acquire(folder, what=None):
         key = os.path.realpath(folder)
         _held[key] = lock
     return lock
+
+
+def latest_checkpoint(ckpt_dir):
+    """The prefix of the newest complete ``ckpt-N`` in ``ckpt_dir`` found by its
+    files, whatever the state file says (or None): what loaders take as "the
+    latest", so a missing or damaged state file does not hide a run's weights."""
+    found = checkpoint_files(ckpt_dir)
+    return found[max(found)] if found else None

@@ -1,6 +1,6 @@
 """Test windows of the standard protocols and random training windows.
 
-Test protocols (DESIGN.md): a fresh ``numpy.random.RandomState(1234567890)`` per
+Test protocols (docs/protocol.md): a fresh ``numpy.random.RandomState(1234567890)`` per
 action. H3.6M ("srnn8", Martinez et al. 2017): starts ``randint(16, T - 150)``
 alternating between the lengths of S5 sub-action 1 and 2, window i on sub-action
 ``i % 2 + 1``. CMU (Li et al. 2018): starts ``randint(0, n - 75)`` on the test

@@ -294,8 +294,20 @@ def test_truncated_checkpoint_is_named_by_eval_and_export(run_copy, tmp_path):
         line = _error_line(run_script(command, check=False))
         assert "checkpoints/ckpt-12 is unreadable" in line, line
         assert "the previous readable one is step 8 (--checkpoint=8)" in line, line
+    line = _error_line(run_script(["tools/publish_run.py", f"--model_dir={run_copy}",
+                                   f"--output_dir={tmp_path / 'published'}"], check=False))
+    assert "eval.py: " in line and "checkpoints/ckpt-12 is unreadable" in line, line
     assert _checksums(run_copy) == before
     assert not os.path.exists(tmp_path / "export" / "1")
+    assert not os.path.exists(tmp_path / "published")
+
+
+def test_loaders_find_the_latest_checkpoint_without_the_state_file(run_copy):
+    from cha_tf import run_config
+    with open(os.path.join(run_copy, "checkpoints", "checkpoint"), "wb") as f:
+        f.write(b"\x00\xff")
+    model, _, _, path = run_config.load_run(run_copy)
+    assert path.endswith("ckpt-12") and model.built
 
 
 @pytest.mark.parametrize("script", ["eval.py", "cha_tf.export", "cha_tf.pretrained",

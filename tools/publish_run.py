@@ -39,7 +39,7 @@ from cha_tf.checkpoint_spec import define_checkpoint_flag
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from cha_tf import run_config  # noqa: E402  (light: TensorFlow loads inside its functions)
+from cha_tf import run_config, run_dir  # noqa: E402  (light: TensorFlow loads inside its functions)
 
 _MODEL_DIR = flags.DEFINE_string("model_dir", None, "The train.py run directory.")
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder "
@@ -79,6 +79,10 @@ def _project_path(path):
 def _run(args):
     print("+", " ".join(args), flush=True)
     proc = subprocess.run([sys.executable] + args, cwd=ROOT, capture_output=True, text=True)
+    errors = [line[len("error: "):] for line in proc.stderr.splitlines()
+              if line.startswith("error: ")]
+    if proc.returncode == 2 and errors:  # an expected error of the child: its one line
+        raise app.UsageError(f"{args[0] if args[0] != '-m' else args[1]}: {errors[-1]}")
     if proc.returncode != 0:
         raise app.Error(f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     return proc.stdout
@@ -155,7 +159,6 @@ def main(argv):
                              "are never overwritten (remove it first)")
 
     from data_utils.plots import plot_training_curves
-    import tensorflow as tf
 
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     selection = None
@@ -179,7 +182,7 @@ def main(argv):
         ckpt_path = run_config.last_checkpoint(paths)
         step = str(run_config.checkpoint_step(ckpt_path))
     else:
-        ckpt_path = tf.train.latest_checkpoint(ckpt_dir)
+        ckpt_path = run_dir.latest_checkpoint(ckpt_dir)
         if ckpt_path is None:
             raise app.UsageError(f"--model_dir={model_dir} has no checkpoint in {ckpt_dir}")
         step = str(run_config.checkpoint_step(ckpt_path))
