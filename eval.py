@@ -101,7 +101,7 @@ def main(argv):
         set_threads(workload="inference")  # before any TensorFlow work
     if _MODEL_DIR.value:
         from cha_tf import run_config
-        from cha_tf.pretrained import load_checkpoints
+        from cha_tf.loading import load_checkpoints
         from cha_tf.predictors import keras_predictor
         try:
             overrides = {"precision": _PRECISION.value} if _PRECISION.value else None

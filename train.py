@@ -213,9 +213,9 @@ def _initial_weights(model_kwargs, model_dir):
 
     import tensorflow as tf
 
-    from cha_tf import run_config
+    from cha_tf import loading, run_config
     from cha_tf.model import CHA
-    from cha_tf.pretrained import weight_key
+    from cha_tf.preset import weight_key
     from cha_tf.run_dir import latest_checkpoint
     if latest_checkpoint(os.path.join(model_dir, "checkpoints")):
         print(f"note: --init_from is not used: {model_dir} has checkpoints, so the run resumes",
@@ -223,7 +223,7 @@ def _initial_weights(model_kwargs, model_dir):
         return None, None
     source_dir = _INIT_FROM.value
     try:
-        source, _, source_config, path = run_config.load_run(source_dir, _INIT_CHECKPOINT.value)
+        source, _, source_config, path = loading.load_run(source_dir, _INIT_CHECKPOINT.value)
     except (FileNotFoundError, ValueError, tf.errors.OpError) as e:
         raise app.UsageError(f"--init_from={source_dir}: {e}") from None
     wanted = json.loads(json.dumps(CHA(**model_kwargs).get_config()))
@@ -250,7 +250,7 @@ def main(argv):
 
     import cha_tf
     import data_utils
-    from cha_tf import run_config
+    from cha_tf import loading, run_config
     from cha_tf.model import CHA
     from cha_tf.training import (Trainer, TrainingDiverged, learning_rate_schedule,
                                  make_strategy, split_cpu_devices)

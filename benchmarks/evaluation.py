@@ -155,13 +155,13 @@ def main(argv):
     shards = max(2, evaluation_shards(*threads))
 
     import data_utils
-    from cha_tf import hardware, run_config
+    from cha_tf import hardware, loading, run_config
     from cha_tf.model import CHA
 
     stats = None
     if _MODEL_DIR.value:
         try:
-            model, stats_dict, config, path = run_config.load_run(_MODEL_DIR.value)
+            model, stats_dict, config, path = loading.load_run(_MODEL_DIR.value)
         except (FileNotFoundError, ValueError) as e:
             raise app.UsageError(f"--model_dir={_MODEL_DIR.value}: {e}") from None
         stats = data_utils.NormStats.from_dict(stats_dict)

@@ -34,7 +34,8 @@ def check_spec(spec):
     parts = [p.strip() for p in text.split(",")]
     bad = [p for p in parts if not (p.isdigit() or range_part(p))]
     if bad:
-        raise ValueError(f"{bad[0]!r} is not {SPEC_HELP}")
+        raise ValueError(f"{bad[0]!r} is neither a step number nor a range A-B of evaluated "
+                         f"steps (--checkpoint takes {SPEC_HELP})")
     return spec
 
 

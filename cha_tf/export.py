@@ -166,16 +166,22 @@ def export_model(model, stats, dataset, export_base, version=None, extra_metadat
 
 def export_run(model_dir, export_base, version=None, checkpoint=None, precision=None,
                jit_compile=False):
-    """Export a ``train.py`` run's checkpoint (latest by default).
+    """Export a ``train.py`` run or pretrained folder (its latest checkpoint by default).
 
-    ``precision`` (``"float32"`` / ``"mixed_bfloat16"``) overrides the run's
-    compute precision in the served graph; the weights are the same.
+    ``checkpoint`` takes every ``--checkpoint`` value of ``eval.py``
+    (``cha_tf.loading.load_checkpoints``): a step, ``best_validation``, or
+    several steps whose weights are averaged (the metadata lists them as
+    ``averaged_checkpoints``). ``precision`` (``"float32"`` /
+    ``"mixed_bfloat16"``) overrides the run's compute precision in the served
+    graph; the weights are the same.
     """
-    from cha_tf import run_config
+    from cha_tf import loading, run_config
     overrides = {"precision": precision} if precision else None
-    model, stats, config, path = run_config.load_run(model_dir, checkpoint, overrides)
-    return export_model(model, stats, config["flags"]["dataset"], export_base, version,
-                        {"checkpoint": path, "git_commit": config.get("git_commit")},
+    model, stats, config, paths = loading.load_checkpoints(model_dir, checkpoint, overrides)
+    extra = {"checkpoint": run_config.last_checkpoint(paths), "git_commit": config.get("git_commit")}
+    if len(paths) > 1:
+        extra["averaged_checkpoints"] = list(paths)
+    return export_model(model, stats, config["flags"]["dataset"], export_base, version, extra,
                         jit_compile=jit_compile)
 
 

@@ -1,5 +1,7 @@
 """What a training run records in its ``model_dir``, and reading it back.
 
+(The model itself is rebuilt from these records by ``cha_tf.loading``.)
+
 ``config.json`` holds the exact flags, the model's Keras config, the package
 version and the git commit; ``stats.json`` the normalisation statistics. Both
 are written atomically. Evaluation and export rebuild the model from them, so
@@ -16,7 +18,7 @@ from cha_tf.checkpoint_spec import BEST_VALIDATION, CheckpointError, range_part
 from data_utils.files import atomic_write
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
-           "RESUME_KEYS", "load_run", "lr_schedule_record", "validation_protocol", "train_phases",
+           "RESUME_KEYS", "lr_schedule_record", "validation_protocol", "train_phases",
            "weight_decay", "resume_settings",
            "BEST_VALIDATION", "validation_history", "best_validation_step", "resolve_checkpoint_spec",
            "evaluated_steps", "resolve_checkpoint_steps", "named_steps", "last_checkpoint",
@@ -185,7 +187,7 @@ def resolve_checkpoint_steps(model_dir, spec):
     Comma-separated parts, in the order given: ``N`` (step N) and ``A-B`` (every
     evaluated step from A to B inclusive, i.e. every ``checkpoints/evaluated/``
     checkpoint in that span, in step order: the candidates of a weight average,
-    ``cha_tf.pretrained.average_checkpoints``); ``best_validation`` alone is the
+    ``cha_tf.loading.average_checkpoints``); ``best_validation`` alone is the
     evaluated step of lowest validation error. ``""``/None -> ``[]``. A range
     that holds no evaluated step, ``A > B``, a step named twice or a part that
     is none of these is a ValueError naming the part and what the run has.
@@ -217,14 +219,10 @@ def resolve_checkpoint_steps(model_dir, spec):
 def named_steps(model_dir, spec):
     """``resolve_checkpoint_steps`` when ``--checkpoint`` names steps (``N``,
     ``A,B``, ``A-B``, or any comma list), else None: the latest checkpoint
-    (None), ``best_validation`` or a checkpoint path, for ``load_run``."""
+    (None), ``best_validation`` or a checkpoint path, for ``cha_tf.loading``."""
     text = str(spec or "").strip()
     if not ("," in text or text.isdigit() or range_part(text)):
         return None
-    from cha_tf import pretrained
-    if pretrained.is_pretrained(model_dir):
-        raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); "
-                         f"--checkpoint={text} does not apply")
     return resolve_checkpoint_steps(model_dir, text)
 
 
@@ -391,105 +389,3 @@ def checkpoint_path(model_dir, step):
     raise FileNotFoundError(
         f"--checkpoint={step}: {os.path.join(ckpt_dir, f'ckpt-{int(step)}')} does not exist; "
         f"available steps: {available_steps(model_dir)}")
-
-
-def load_run(model_dir, checkpoint=None, model_overrides=None):
-    """Rebuild a trained CHA from its run directory.
-
-    Args:
-      model_dir: the ``--model_dir`` of ``train.py``, or a pretrained folder
-        (``cha_tf.pretrained``).
-      checkpoint: a step number (``ckpt-N``), ``"best_validation"`` (the
-        evaluated step of lowest validation error), a checkpoint path, or None
-        for the latest. Several steps (a weight average) are refused here:
-        ``cha_tf.pretrained.average_checkpoints``.
-      model_overrides: CHA arguments that change how, not what, it computes
-        (``precision``, ``reuse_convolutions``, ``rollout``, ``implementations``,
-        ``inference_implementations``).
-
-    Returns:
-      ``(model, stats_dict, config, checkpoint_path)``.
-    """
-    import tensorflow as tf
-
-    from cha_tf.model import CHA
-
-    config = read_run_config(model_dir)
-    stats = read_stats(model_dir)
-    overrides = dict(model_overrides or {})
-    allowed = {"precision", "reuse_convolutions", "rollout", "implementations",
-               "inference_implementations"}
-    if set(overrides) - allowed:
-        raise ValueError(f"model_overrides may only set {sorted(allowed)}, got {sorted(overrides)}")
-    model = CHA.from_config({**config["model"], **overrides})
-    model.build((None, model.observed_frames, model.num_dims))
-    from cha_tf import pretrained
-    if pretrained.is_pretrained(model_dir):
-        if checkpoint is not None:
-            raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); "
-                             f"--checkpoint={checkpoint} does not apply")
-        pretrained.load_weights(model, model_dir)
-        path = os.path.join(model_dir, pretrained.WEIGHTS_FILE)
-        _check_stats(model_dir, stats, model)
-        return model, stats, config, path
-    ckpt_dir = os.path.join(model_dir, "checkpoints")
-    checkpoint = resolve_checkpoint_spec(model_dir, checkpoint)
-    steps = named_steps(model_dir, checkpoint) or []
-    if len(steps) > 1:
-        raise ValueError(
-            f"--checkpoint={checkpoint} names {len(steps)} steps, a weight average: score it "
-            f"with eval.py --checkpoint={checkpoint}, or write it with python -m "
-            f"cha_tf.pretrained --checkpoint={checkpoint} --output_dir=DIR and use DIR")
-    if steps:
-        checkpoint = steps[0]  # "N", or a range A-B that holds one evaluated step
-    if checkpoint is None:
-        from cha_tf.run_dir import latest_checkpoint
-        path = latest_checkpoint(ckpt_dir)
-        if path is None:
-            raise FileNotFoundError(f"no checkpoint in {ckpt_dir}")
-    elif str(checkpoint).isdigit():
-        path = checkpoint_path(model_dir, int(checkpoint))
-    else:
-        path = str(checkpoint)
-    restore_weights(model, path, model_dir, offer_previous=checkpoint is None)
-    _check_stats(model_dir, stats, model)
-    return model, stats, config, path
-
-
-def _readable(model, path):
-    import tensorflow as tf
-    try:
-        tf.train.Checkpoint(model=model).restore(path).expect_partial() \
-            .assert_existing_objects_matched()
-        return None
-    # A truncated data file raises IndexError ("Read less bytes than
-    # requested") from TF's checkpoint reader, not an OpError.
-    except (tf.errors.OpError, AssertionError, ValueError, IndexError) as e:
-        return e
-
-
-def restore_weights(model, path, model_dir=None, offer_previous=False):
-    """Restore ``model``'s weights from checkpoint ``path``; a checkpoint that cannot
-    be read is a ``CheckpointError`` naming it (with ``offer_previous``, also
-    the newest earlier step of ``model_dir`` that reads, as train.py's resume
-    falls back to it)."""
-    error = _readable(model, path)
-    if error is None:
-        return path
-    why = f"{type(error).__name__}: {(str(error).splitlines() or [''])[0][:160]}"
-    message = f"checkpoint {path} is unreadable ({why})"
-    step = checkpoint_step(path)
-    if offer_previous and model_dir and step is not None:
-        for earlier in reversed([s for s in available_steps(model_dir) if s < step]):
-            if _readable(model, checkpoint_path(model_dir, earlier)) is None:
-                message += f"; the previous readable one is step {earlier} (--checkpoint={earlier})"
-                break
-        else:
-            message += "; no earlier checkpoint of the run reads either"
-    raise CheckpointError(message)
-
-
-def _check_stats(model_dir, stats, model):
-    if len(stats["used_dims"]) != model.num_dims:
-        raise ValueError(
-            f"{model_dir}: statistics use {len(stats['used_dims'])} dims, the model {model.num_dims}")

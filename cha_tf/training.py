@@ -24,7 +24,7 @@ import tensorflow as tf
 from tensorflow.core.protobuf import trackable_object_graph_pb2
 
 from cha_tf import run_dir
-from cha_tf.pretrained import assign_weights
+from cha_tf.preset import assign_weights
 from cha_tf.predictors import keras_predictor
 from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl, read_jsonl
 

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from cha_tf.skeleton import get_skeleton
+from data_utils.skeletons import get_skeleton
 from data_utils import cmu, h36m
 from data_utils.io import DataError, MotionSource, read_motion
 from data_utils.normalization import NormStats, compute_stats
@@ -50,7 +50,7 @@ class MotionDataset:
     Attributes:
       name: ``h36m``, ``cmu`` or ``synthetic``.
       protocol: ``srnn8`` or ``256``.
-      skeleton: the ``cha_tf.skeleton.Skeleton``.
+      skeleton: the ``data_utils.skeletons.Skeleton``.
       stats: the training statistics (computed, or the ones passed in).
       actions: the actions asked for.
       train_sequences: normalised 25 Hz training sequences ``[T, d]``, one per

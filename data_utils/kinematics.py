@@ -7,7 +7,7 @@ x(parent)``, root position from columns 0..2. Vectorised over frames.
 
 import numpy as np
 
-from cha_tf.skeleton import get_skeleton
+from data_utils.skeletons import get_skeleton
 from data_utils.rotations import expmap_to_rotmat
 
 __all__ = ["forward_kinematics", "mpjpe", "bone_lengths"]
@@ -18,7 +18,7 @@ def forward_kinematics(frames, skeleton, zero_global=True):
 
     Args:
       frames: raw frames (99 dims H3.6M, 117 CMU).
-      skeleton: a ``cha_tf.skeleton.Skeleton`` or its name.
+      skeleton: a ``data_utils.skeletons.Skeleton`` or its name.
       zero_global: drop the global translation and rotation (columns 0..5), as
         the metric does, so poses are compared in the body frame.
     """

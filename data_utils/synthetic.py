@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from cha_tf.skeleton import H36M
+from data_utils.skeletons import H36M
 from data_utils import h36m
 from data_utils.files import atomic_write
 from data_utils.io import GENERATED_MARKER

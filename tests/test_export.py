@@ -39,9 +39,9 @@ def test_export_serves_raw_frames_like_the_keras_model(tiny_run, tmp_path):
     assert os.path.isfile(os.path.join(path, "saved_model.pb"))
     assert sorted(os.listdir(base)) == ["1"]  # no temporary leftovers
 
-    from cha_tf import run_config
+    from cha_tf import export, loading, run_config
     from cha_tf.predictors import keras_predictor
-    model, stats, _, _ = run_config.load_run(tiny_run)
+    model, stats, _, _ = loading.load_run(tiny_run)
     rng = np.random.RandomState(0)
     mean, std = np.float32(stats["mean"]), np.float32(stats["std"])
     used = np.array(stats["used_dims"])
@@ -73,12 +73,13 @@ def test_export_serves_raw_frames_like_the_keras_model(tiny_run, tmp_path):
     proc = run_script(["-m", "cha_tf.export", f"--model_dir={tiny_run}", f"--export_dir={base}",
                        "--version=1"], check=False)
     assert proc.returncode != 0 and "already exists" in proc.stderr
-    # A weight average is not one checkpoint: the message says how to export one.
-    proc = run_script(["-m", "cha_tf.export", f"--model_dir={tiny_run}", f"--export_dir={base}",
-                       "--checkpoint=6,12"], check=False)
-    assert proc.returncode != 0 and "names 2 steps, a weight average" in proc.stderr
-    assert "cha_tf.pretrained --checkpoint=6,12" in proc.stderr and "Traceback" not in proc.stderr
-    assert sorted(os.listdir(base)) == ["1", "2"]
+    # A weight average exports like one checkpoint (every --checkpoint eval.py takes),
+    # into the next free version; the existing ones are untouched.
+    run_script(["-m", "cha_tf.export", f"--model_dir={tiny_run}", f"--export_dir={base}",
+                "--checkpoint=6,12"])
+    assert sorted(os.listdir(base)) == ["1", "2", "3"]
+    averaged = export.read_metadata(os.path.join(base, "3"))["averaged_checkpoints"]
+    assert [os.path.basename(p) for p in averaged] == ["ckpt-6", "ckpt-12"]
     assert os.path.getmtime(os.path.join(path, "saved_model.pb")) == before
 
     cli = shutil.which("saved_model_cli") or os.path.join(os.path.dirname(sys.executable), "saved_model_cli")
@@ -103,9 +104,9 @@ def test_failed_export_leaves_no_version(tiny_run, tmp_path, monkeypatch):
 
 
 def test_saved_model_predictor_matches_keras(tiny_run, tmp_path):
-    from cha_tf import export, run_config
+    from cha_tf import export, loading, run_config
     from cha_tf.predictors import keras_predictor, saved_model_predictor
-    model, stats, config, _ = run_config.load_run(tiny_run)
+    model, stats, config, _ = loading.load_run(tiny_run)
     path = export.export_model(model, stats, "synthetic", str(tmp_path / "e"))
     x = np.random.RandomState(1).normal(size=(4, 50, model.num_dims)).astype(np.float32)
     a = keras_predictor(model)(x)
@@ -116,9 +117,9 @@ def test_saved_model_predictor_matches_keras(tiny_run, tmp_path):
 
 def test_xla_and_bf16_exports(tiny_run, tmp_path):
     """--jit_compile serves the same function; --precision=mixed_bfloat16 a close one."""
-    from cha_tf import export, run_config
+    from cha_tf import export, loading, run_config
     from cha_tf.predictors import keras_predictor, saved_model_predictor
-    model, _, _, _ = run_config.load_run(tiny_run)
+    model, _, _, _ = loading.load_run(tiny_run)
     x = np.random.RandomState(2).normal(size=(3, 50, model.num_dims)).astype(np.float32)
     want = keras_predictor(model)(x)
     base = str(tmp_path / "e")
@@ -130,8 +131,8 @@ def test_xla_and_bf16_exports(tiny_run, tmp_path):
     err = np.max(np.abs(saved_model_predictor(bf16)(x) - want))
     assert 0 < err < 0.1 * np.max(np.abs(want - x[:, -1:])) + 0.05
     with pytest.raises(ValueError, match="model_overrides"):
-        run_config.load_run(tiny_run, model_overrides={"filters": (1, 1, 1)})
-    per_node, _, _, _ = run_config.load_run(
+        loading.load_run(tiny_run, model_overrides={"filters": (1, 1, 1)})
+    per_node, _, _, _ = loading.load_run(
         tiny_run, model_overrides={"inference_implementations": ["per_node"] * 3})
     assert per_node.long_encoder.h2.inference_implementation == "per_node"
     assert np.max(np.abs(keras_predictor(per_node)(x) - want)) < 1e-5

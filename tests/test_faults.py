@@ -303,10 +303,10 @@ def test_truncated_checkpoint_is_named_by_eval_and_export(run_copy, tmp_path):
 
 
 def test_loaders_find_the_latest_checkpoint_without_the_state_file(run_copy):
-    from cha_tf import run_config
+    from cha_tf import loading, run_config
     with open(os.path.join(run_copy, "checkpoints", "checkpoint"), "wb") as f:
         f.write(b"\x00\xff")
-    model, _, _, path = run_config.load_run(run_copy)
+    model, _, _, path = loading.load_run(run_copy)
     assert path.endswith("ckpt-12") and model.built
 
 
@@ -317,7 +317,7 @@ def test_checkpoint_values_of_no_known_form_are_refused_by_the_flag_parser(scrip
         f"--model_dir={run_copy}", "--checkpoint=abc"]
     proc = run_script(command, check=False)
     line = _error_line(proc)
-    assert "--checkpoint=abc" in line and "'abc' is not a step N" in line
+    assert "--checkpoint=abc" in line and "'abc' is neither a step number nor a range" in line
 
 
 # ------------------------------------------------------ data and dataset rules

@@ -11,7 +11,7 @@ from conftest import ROOT, run_script
 def test_record_path_and_last_checkpoint(tmp_path, monkeypatch):
     """Records name a path inside the working directory relatively, one outside
     it absolutely; the last checkpoint of an average is the highest step, not the last named."""
-    from cha_tf import run_config
+    from cha_tf import loading, run_config
     monkeypatch.chdir(tmp_path)
     assert run_config.record_path(str(tmp_path / "runs" / "a")) == os.path.join("runs", "a")
     assert run_config.record_path("runs/a") == os.path.join("runs", "a")
@@ -25,16 +25,16 @@ def test_record_path_and_last_checkpoint(tmp_path, monkeypatch):
 
 
 def test_pretrained_round_trip_and_refusals(tiny_run, tmp_path):
-    from cha_tf import pretrained, run_config
+    from cha_tf import loading, pretrained, run_config
     from cha_tf.predictors import keras_predictor
-    model, stats, config, _ = run_config.load_run(tiny_run)
+    model, stats, config, _ = loading.load_run(tiny_run)
     out = str(tmp_path / "pre")
     run_script(["-m", "cha_tf.pretrained", f"--model_dir={tiny_run}", f"--output_dir={out}"])
     assert pretrained.is_pretrained(out)
     with np.load(os.path.join(out, pretrained.WEIGHTS_FILE)) as data:
         assert {data[k].dtype for k in data.files} == {np.dtype("float16")}
         assert len(data.files) == len(model.weights)
-    loaded, loaded_stats, loaded_config, path = run_config.load_run(out)
+    loaded, loaded_stats, loaded_config, path = loading.load_run(out)
     assert loaded_stats == stats and loaded_config["model"] == model.get_config()
     for a, b in zip(model.weights, loaded.weights):  # float16-rounded copies
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-3, atol=1e-4)
@@ -47,7 +47,7 @@ def test_pretrained_round_trip_and_refusals(tiny_run, tmp_path):
     with pytest.raises(FileExistsError):
         pretrained.save_pretrained(model, stats, config, out)
     with pytest.raises(ValueError, match="pretrained folder"):
-        run_config.load_run(out, checkpoint=5)
+        loading.load_run(out, checkpoint=5)
     # Weights that do not match the config are refused by name.
     broken = str(tmp_path / "broken")
     os.makedirs(broken)
@@ -58,7 +58,7 @@ def test_pretrained_round_trip_and_refusals(tiny_run, tmp_path):
         arrays = {k: data[k] for k in data.files[1:]}
     np.savez(os.path.join(broken, pretrained.WEIGHTS_FILE), **arrays)
     with pytest.raises(ValueError, match="missing"):
-        run_config.load_run(broken)
+        loading.load_run(broken)
 
 
 PUBLISHED = sorted(glob.glob(os.path.join(ROOT, "pretrained", "*", "eval_srnn8.json")))
@@ -69,10 +69,10 @@ PUBLISHED = sorted(glob.glob(os.path.join(ROOT, "pretrained", "*", "eval_srnn8.j
 def test_pretrained_weights_reproduce_published_results(result_file):
     """#9: the shipped weights give the shipped numbers on the real data (within 0.005)."""
     import data_utils
-    from cha_tf import run_config
+    from cha_tf import loading, run_config
     from cha_tf.predictors import keras_predictor
     folder = os.path.dirname(result_file)
-    model, stats, config, _ = run_config.load_run(folder)
+    model, stats, config, _ = loading.load_run(folder)
     name = config["flags"]["dataset"]
     archive = os.path.join(os.environ["CHA_DATA_DIR"],
                            {"h36m": "h3.6m.zip", "cmu": "cmu_mocap.zip"}[name])
@@ -94,14 +94,14 @@ def test_pretrained_weights_reproduce_published_results(result_file):
 def test_pretrained_folder_and_eval_choose_the_compute_precision(tiny_run, tmp_path):
     """A folder can serve its weights in another precision than they trained in
     (bf16-trained weights in float32, say), and eval.py --precision overrides either."""
-    from cha_tf import run_config
+    from cha_tf import loading, run_config
     out = str(tmp_path / "pre_bf16")
     run_script(["-m", "cha_tf.pretrained", f"--model_dir={tiny_run}", f"--output_dir={out}",
                 "--precision=mixed_bfloat16"])
     config = run_config.read_run_config(out)
     assert config["model"]["precision"] == "mixed_bfloat16"
     assert config["pretrained"]["trained_precision"] == "float32"
-    model, _, _, _ = run_config.load_run(out)
+    model, _, _, _ = loading.load_run(out)
     assert model.precision == "mixed_bfloat16"
     results = {}
     for flags in ([], ["--precision=float32"]):
@@ -120,14 +120,14 @@ def test_pretrained_folder_and_eval_choose_the_compute_precision(tiny_run, tmp_p
 def test_checkpoint_averaging_is_the_mean_of_the_weights(tiny_run, tmp_path):
     """Stochastic weight averaging: --checkpoint=A,B writes the element-wise mean
     of the two checkpoints' weights, names them in its record, and refuses bad lists."""
-    from cha_tf import pretrained, run_config
-    first, _, _, _ = run_config.load_run(tiny_run, 6)
-    last, _, _, _ = run_config.load_run(tiny_run, 12)
+    from cha_tf import loading, pretrained, run_config
+    first, _, _, _ = loading.load_run(tiny_run, 6)
+    last, _, _, _ = loading.load_run(tiny_run, 12)
     want = {pretrained.weight_key(a): (np.asarray(a, np.float64) + np.asarray(b, np.float64)) / 2
             for a, b in zip(first.weights, last.weights)}
     assert any(np.abs(np.asarray(a) - np.asarray(b)).max() > 1e-4
                for a, b in zip(first.weights, last.weights))  # two different points
-    model, _, _, paths = pretrained.average_checkpoints(tiny_run, [12, 6])
+    model, _, _, paths = loading.average_checkpoints(tiny_run, [12, 6])
     assert [run_config.checkpoint_step(p) for p in paths] == [12, 6]
     for v in model.weights:
         np.testing.assert_allclose(np.asarray(v), want[pretrained.weight_key(v)], rtol=1e-6,
@@ -158,10 +158,10 @@ def test_checkpoint_averaging_is_the_mean_of_the_weights(tiny_run, tmp_path):
         assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-500:]
         assert not os.path.exists(target)
     with pytest.raises(ValueError, match="pretrained folder"):
-        pretrained.average_checkpoints(out, [6, 12])
+        loading.average_checkpoints(out, [6, 12])
     with pytest.raises(ValueError, match="at least two"):
-        pretrained.average_checkpoints(tiny_run, [6])
+        loading.average_checkpoints(tiny_run, [6])
     # load_run serves one checkpoint: a list is refused, a range of one step is that step.
     with pytest.raises(ValueError, match="names 2 steps, a weight average"):
-        run_config.load_run(tiny_run, "6,12")
-    assert run_config.load_run(tiny_run, "7-12")[3].endswith("ckpt-12")
+        loading.load_run(tiny_run, "6,12")
+    assert loading.load_run(tiny_run, "7-12")[3].endswith("ckpt-12")

@@ -211,7 +211,7 @@ def test_a_run_whose_checkpoints_are_all_unreadable_is_refused_untouched(tmp_pat
     """Trainer.run does not start over beside checkpoints it cannot read (the
     manager would delete them as it saves new ones): it raises, naming the
     folder, and leaves every file as it was."""
-    from cha_tf.pretrained import weight_key
+    from cha_tf.preset import weight_key
     ds, run, messages = synthetic_dataset, tmp_path / "run", []
     trainer = tiny_trainer(ds, run, 4, log=messages.append)
     trainer.run()
