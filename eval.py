@@ -97,7 +97,7 @@ def main(argv):
     stats, predictor, model_name, dataset_name = None, None, None, _DATASET.value
     averaged_steps = []  # --checkpoint=A,B,... or A-B: the steps whose weights are averaged
     if _MODEL_DIR.value or _SAVED_MODEL.value:
-        from cha_tf.training import set_threads
+        from cha_tf.runtime import set_threads
         set_threads(workload="inference")  # before any TensorFlow work
     if _MODEL_DIR.value:
         from cha_tf import run_config

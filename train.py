@@ -93,14 +93,14 @@ _KEEP_EVALUATED = flags.DEFINE_bool(
     "checkpoints, so eval.py, export and publish_run can use any step of the eval history.")
 _THREADS = flags.DEFINE_integer(
     "threads", 0, "Intra-op threads (0: automatic: 1 on machines with at most 4 cores, "
-    "TensorFlow's default otherwise; see cha_tf.training.resolve_threads).")
+    "TensorFlow's default otherwise; see cha_tf.runtime.resolve_threads).")
 _INTER_OP_THREADS = flags.DEFINE_integer(
     "inter_op_threads", -1, "Ops run concurrently (-1: automatic: one per core on machines with "
     "at most 4 cores, TensorFlow's default otherwise; 0: TensorFlow's default).")
 _EVAL_SHARDS = flags.DEFINE_integer(
     "eval_shards", 0, "Split each batch of the periodic evaluation into this many parts "
     "forecast at once (0: automatic: one per inter-op thread when ops run on one thread each, "
-    "as on machines with at most 4 cores, else 1; see cha_tf.training.evaluation_shards). "
+    "as on machines with at most 4 cores, else 1; see cha_tf.runtime.evaluation_shards). "
     "Errors equal one part's up to float rounding.")
 _INIT_FROM = flags.DEFINE_string(
     "init_from", None, "Warm start: a train.py run directory or a pretrained folder whose model "
@@ -250,14 +250,15 @@ def main(argv):
 
     import cha_tf
     import data_utils
-    from cha_tf import loading, run_config
+    from cha_tf import run_config
     from cha_tf.model import CHA
-    from cha_tf.training import (Trainer, TrainingDiverged, learning_rate_schedule,
-                                 make_strategy, split_cpu_devices)
+    from cha_tf.optimization import learning_rate_schedule
+    from cha_tf.runtime import make_strategy, split_cpu_devices
+    from cha_tf.training import Trainer, TrainingDiverged
     from data_utils.windows import TrainWindowSampler
 
     split_cpu_devices(_NUM_CPU_DEVICES.value)
-    from cha_tf.training import evaluation_shards, set_threads
+    from cha_tf.runtime import evaluation_shards, set_threads
     threads = set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload="training")
     eval_shards = _EVAL_SHARDS.value or evaluation_shards(*threads)
     if not tf.config.list_physical_devices("GPU"):
@@ -279,7 +280,7 @@ def main(argv):
     # One process per run directory, held from before its records are read
     # until this process ends (the Trainer takes the same lock).
     from cha_tf import run_dir
-    from cha_tf.training import worker_info
+    from cha_tf.runtime import worker_info
     if worker_info()[2]:
         run_dir.acquire(model_dir, what=f"--model_dir={_MODEL_DIR.value}")
     if not os.path.isfile(config_path) and run_dir.checkpoint_files(

@@ -14,7 +14,7 @@ machine's drift falls on all alike), under training's thread pools:
 - ``reused``: one predictor for the run (``Trainer.predictor()``, what
   ``train.py`` did until it sharded);
 - ``reused_sharded``: the same with each batch split into parts forecast at
-  once, ``cha_tf.training.evaluation_shards`` of them (at least 2): what
+  once, ``cha_tf.runtime.evaluation_shards`` of them (at least 2): what
   ``train.py`` does with one thread per op, one part per inter-op thread;
 - ``reused_xla``: the same, XLA-compiled (not used by ``train.py``: slower
   under its thread settings on 2 cores, and its predictions differ from the
@@ -150,7 +150,7 @@ def main(argv):
         check_settings(_SETTINGS.value)
     except ValueError as e:
         raise app.UsageError(f"--settings: {e}") from None
-    from cha_tf.training import evaluation_shards, set_threads
+    from cha_tf.runtime import evaluation_shards, set_threads
     threads = set_threads()  # as train.py: before any TensorFlow work
     shards = max(2, evaluation_shards(*threads))
 

@@ -585,7 +585,7 @@ def main(argv):
     import tensorflow as tf
 
     from cha_tf.complexity import forecast_macs
-    from cha_tf.training import set_threads
+    from cha_tf.runtime import set_threads
     only = set(_ONLY.value) or {"matmul", "train", "latency", "memory"}
     # Automatic threads follow the training setting when training is timed.
     workload = "training" if "train" in only else "inference"

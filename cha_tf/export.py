@@ -215,7 +215,7 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    from absl import app, flags
+    from absl import flags
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
     flags.DEFINE_string("export_dir", None, "Export base folder (TF Serving's model base path).")
     flags.DEFINE_integer("version", None, "Version number (default: next free integer).")

@@ -20,7 +20,7 @@ def keras_predictor(model, jit_compile=False, shards=1):
     ``shards`` > 1 splits each batch into that many near-equal parts, each
     forecast by its own copy of the model's graph inside the one function. The
     parts share no op, so TensorFlow's inter-op pool runs them at once: with
-    training's one thread per op (``cha_tf.training.resolve_threads``), one
+    training's one thread per op (``cha_tf.runtime.resolve_threads``), one
     forecast keeps a second core busy only where its own ops are independent
     (H2 / H3 nodes, the two encoders). Each window
     is forecast by the same function (row-wise equal to the unsharded batch up

@@ -53,7 +53,7 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    from absl import app, flags
+    from absl import flags
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
     from cha_tf import cli
     from cha_tf.checkpoint_spec import define_checkpoint_flag

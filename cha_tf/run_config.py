@@ -14,7 +14,7 @@ import os
 import subprocess
 import warnings
 
-from cha_tf.checkpoint_spec import BEST_VALIDATION, CheckpointError, range_part
+from cha_tf.checkpoint_spec import BEST_VALIDATION, range_part
 from data_utils.files import atomic_write
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",

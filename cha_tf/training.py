@@ -10,189 +10,35 @@ The loop checkpoints model, optimizer, step (which is the whole window
 sampler state, see ``data_utils.windows.TrainWindowSampler``) with
 ``tf.train.CheckpointManager``, resumes automatically, saves on SIGTERM/SIGINT,
 stops on a non-finite loss without overwriting the last good checkpoint, and
-writes TensorBoard scalars.
+writes TensorBoard scalars. The optimizer and its schedule are
+``cha_tf.optimization``'s, the threads and strategy ``cha_tf.runtime``'s, the
+run directory's lock and checkpoint state ``cha_tf.run_dir``'s.
 """
 
-import json
 import math
 import os
 import signal
 import time
 
-import keras
 import tensorflow as tf
 from tensorflow.core.protobuf import trackable_object_graph_pb2
 
 from cha_tf import run_dir
+from cha_tf.optimization import LR_SCHEDULES, adam_optimizer, learning_rate_schedule  # noqa: F401
 from cha_tf.preset import assign_weights
 from cha_tf.predictors import keras_predictor
 from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl, read_jsonl
+# Re-exported: the schedule, optimizer and runtime pieces live in modules of their own.
+from cha_tf.runtime import (evaluation_shards, make_strategy, resolve_threads,  # noqa: F401
+                            set_threads, split_cpu_devices, worker_info)
 
 __all__ = ["make_strategy", "Trainer", "TrainingDiverged", "restore_latest", "evaluation_shards",
            "split_cpu_devices", "set_threads", "resolve_threads", "LR_SCHEDULES",
            "learning_rate_schedule", "adam_optimizer"]
 
-LR_SCHEDULES = ("constant", "cosine", "exponential")
-
-
-def learning_rate_schedule(lr, schedule="constant", decay_steps=0, final_lr=0.0,
-                           decay_rate=0.95):
-    """Adam's learning rate at optimizer step ``t``: a float or a Keras schedule.
-
-    ``constant``: ``lr`` throughout (the paper, Sec. 4: 5e-5). ``cosine``: from
-    ``lr`` down to ``final_lr`` along half a cosine over ``decay_steps`` steps,
-    then ``final_lr``. ``exponential``: ``lr * decay_rate ** (t / decay_steps)``
-    (the smooth form of the seq2seq baselines' "x0.95 every N steps").
-    ``t`` is the optimizer's own step count, which checkpoints keep, so a
-    resumed run continues the schedule where it stopped; a warm start
-    (fresh optimizer) starts it again at ``lr``.
-    """
-    if schedule not in LR_SCHEDULES:
-        raise ValueError(f"unknown learning-rate schedule {schedule!r}; expected one of "
-                         f"{', '.join(LR_SCHEDULES)}")
-    if not lr > 0:
-        raise ValueError(f"the learning rate must be > 0, got {lr}")
-    if schedule == "constant":
-        return float(lr)
-    if decay_steps < 1:
-        raise ValueError(f"the {schedule} schedule needs decay_steps >= 1, got {decay_steps}")
-    if schedule == "cosine":
-        if not 0 <= final_lr <= lr:
-            raise ValueError(f"the cosine schedule's final learning rate must be in [0, {lr}], "
-                             f"got {final_lr}")
-        return keras.optimizers.schedules.CosineDecay(float(lr), int(decay_steps),
-                                                      alpha=float(final_lr) / float(lr))
-    if not 0 < decay_rate <= 1:
-        raise ValueError(f"the exponential schedule's decay rate must be in (0, 1], "
-                         f"got {decay_rate}")
-    return keras.optimizers.schedules.ExponentialDecay(float(lr), int(decay_steps),
-                                                       float(decay_rate))
-
-
-def adam_optimizer(model, learning_rate=5e-5, weight_decay=0.0):
-    """The training optimizer of ``model``'s trainable variables, built.
-
-    ``weight_decay`` 0: Adam, the paper's (Sec. 3.5). Above 0: AdamW, Adam plus a
-    decoupled decay ``w <- w - learning_rate * weight_decay * w`` before each
-    step (Loshchilov & Hutter, ICLR 2019), unlike Eq. 10's L2 term, whose
-    gradient Adam rescales with the data's. It shrinks the weights of Eq. 10's
-    term (``model.l2_weights()``: the kernels); the rest are not decayed. The
-    decay follows a learning-rate schedule's current value.
-    """
-    weight_decay = float(weight_decay)
-    if not weight_decay >= 0:
-        raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
-    variables = model.trainable_variables
-    if weight_decay == 0:
-        optimizer = keras.optimizers.Adam(learning_rate=learning_rate)
-    else:
-        optimizer = keras.optimizers.AdamW(learning_rate=learning_rate,
-                                           weight_decay=weight_decay)
-        decayed_ids = {id(w) for w in model.l2_weights()}
-        optimizer.exclude_from_weight_decay(
-            var_list=[w for w in variables if id(w) not in decayed_ids])
-    optimizer.build(variables)
-    return optimizer
-
-
-SMALL_MACHINE_CORES = 4
-
-
-def resolve_threads(intra_op=0, inter_op=-1, workload="training", cores=None):
-    """The ``(intra_op, inter_op)`` pool sizes ``set_threads`` applies (0: TensorFlow's default).
-
-    ``intra_op`` 0 and ``inter_op`` -1 mean automatic. On machines with at most
-    4 cores, automatic is, for ``workload="training"``, one thread per op and
-    one op per core (the step's graph has many independent ops, and splitting
-    small ops across cores costs more than it gains: 1:2 trained 1.0-1.4x as
-    fast in fp32 and ~1.5x in bf16 as TensorFlow's 2:1 on 2 cores,
-    ``benchmarks/speed.py --thread_settings``); for ``"inference"`` (a forecast
-    is a chain of dependent ops) every core for each op, one op at a time,
-    whose batch-1 latency was the best measured. An explicit ``intra_op`` with
-    automatic ``inter_op`` shares the cores out (training) or runs one op at a
-    time (inference). Larger machines keep TensorFlow's defaults.
-    """
-    if workload not in ("training", "inference"):
-        raise ValueError(f"workload must be 'training' or 'inference', got {workload!r}")
-    if intra_op < 0 or inter_op < -1:
-        raise ValueError(f"threads must be >= 0 and inter-op threads >= -1, got "
-                         f"{intra_op} and {inter_op}")
-    cores = cores or os.cpu_count() or 1
-    if inter_op != -1:
-        if workload == "training" and cores <= SMALL_MACHINE_CORES and intra_op == 0 and inter_op:
-            intra_op = max(1, cores // inter_op)
-        return intra_op, inter_op
-    if cores > SMALL_MACHINE_CORES:
-        return intra_op, 0
-    if workload == "inference":
-        return intra_op, 1
-    intra_op = intra_op or 1
-    return intra_op, max(1, cores // intra_op)
-
-
-def set_threads(intra_op=0, inter_op=-1, workload="training"):
-    """Size TensorFlow's thread pools (``resolve_threads``); call before any TensorFlow work.
-
-    ``intra_op``: threads inside one op (0: automatic). ``inter_op``: ops run
-    at once (-1: automatic; 0: TensorFlow's default). Returns the
-    ``(intra_op, inter_op)`` set, 0 meaning TensorFlow's default.
-    """
-    intra_op, inter_op = resolve_threads(intra_op, inter_op, workload)
-    if intra_op:
-        tf.config.threading.set_intra_op_parallelism_threads(intra_op)
-    if inter_op:
-        tf.config.threading.set_inter_op_parallelism_threads(inter_op)
-    return intra_op, inter_op
-
-
-def evaluation_shards(intra_op, inter_op):
-    """Batch shards for the periodic evaluation's predictor under the pools ``set_threads`` set.
-
-    With one thread per op (training's automatic setting on small machines) a
-    forecast keeps a second core busy only where its ops are independent (H2 /
-    H3 nodes); ``keras_predictor(shards=n)`` with one shard per inter-op thread
-    keeps every core busy in between: a full H3.6M evaluation
-    with S11 validation, 1.19x faster on 2 cores (``benchmarks/evaluation.py``,
-    ``results/evaluation_sharded_h36m.json``). Otherwise 1.
-    """
-    return int(inter_op) if intra_op == 1 and inter_op > 1 else 1
-
 
 class TrainingDiverged(RuntimeError):
     """The loss became NaN or infinite."""
-
-
-def split_cpu_devices(n):
-    """Expose the CPU as ``n`` logical devices (to run MirroredStrategy on a CPU)."""
-    if n and n > 1:
-        cpus = tf.config.list_physical_devices("CPU")
-        tf.config.set_logical_device_configuration(
-            cpus[0], [tf.config.LogicalDeviceConfiguration() for _ in range(n)])
-
-
-def make_strategy(name):
-    """``default`` | ``mirrored`` | ``multi_worker`` (reads ``TF_CONFIG``)."""
-    if name == "default":
-        return tf.distribute.get_strategy()
-    if name == "mirrored":
-        gpus = tf.config.list_logical_devices("GPU")
-        devices = [d.name for d in gpus] or [d.name for d in tf.config.list_logical_devices("CPU")]
-        return tf.distribute.MirroredStrategy(devices=devices)
-    if name == "multi_worker":
-        if not os.environ.get("TF_CONFIG"):
-            raise ValueError("--strategy=multi_worker needs the TF_CONFIG environment variable")
-        return tf.distribute.MultiWorkerMirroredStrategy()
-    raise ValueError(f"unknown strategy {name!r}; expected default, mirrored or multi_worker")
-
-
-def worker_info():
-    """(task type, index, is_chief) from ``TF_CONFIG`` (chief when unset)."""
-    cfg = json.loads(os.environ.get("TF_CONFIG") or "{}")
-    task = cfg.get("task", {})
-    ttype, index = task.get("type", "chief"), int(task.get("index", 0))
-    cluster = cfg.get("cluster", {})
-    is_chief = ttype == "chief" or (ttype == "worker" and index == 0 and "chief" not in cluster)
-    return ttype, index, is_chief
 
 
 def checkpoint_root_children(path):

@@ -1,4 +1,4 @@
-"""cha_tf.predictors: the Keras predictor's batch shards; cha_tf.training.evaluation_shards."""
+"""cha_tf.predictors: the Keras predictor's batch shards; cha_tf.runtime.evaluation_shards."""
 
 import numpy as np
 import pytest
