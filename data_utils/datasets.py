@@ -2,45 +2,20 @@
 
 import dataclasses
 import logging
-import os
 
-import numpy as np
-
-from data_utils.skeletons import get_skeleton
 from data_utils import cmu, h36m
 from data_utils.io import DataError, MotionSource, read_motion
 from data_utils.normalization import NormStats, compute_stats
-from data_utils.windows import cmu_test_starts, h36m_test_starts, num_windows
+from data_utils.skeletons import get_skeleton
+from data_utils.windows import TestWindows, num_windows
 
 __all__ = ["DATASETS", "MotionDataset", "TestWindows", "load_dataset", "parse_actions",
            "parse_validation", "dataset_family"]
 
 DATASETS = ("h36m", "cmu", "synthetic")
-OBSERVED = 50
 TRAIN_PHASES = (1, 2)
-HORIZON = 25
 _warned = set()
 _log = logging.getLogger("data_utils")
-
-
-@dataclasses.dataclass
-class TestWindows:
-    """The test windows of one action.
-
-    Attributes:
-      observed: ``[n, 50, d]`` normalised observed frames (model input).
-      future_raw: ``[n, 25, D]`` ground truth, raw (dropped dims at train mean).
-      mask_raw: frames whose std decides the metric's kept columns.
-      observed_raw: ``[n, 50, D]`` observed frames, raw (plots).
-      starts: window starts (25 Hz frames).
-      subactions: sub-action (H3.6M) or trial (CMU) of each window.
-    """
-    observed: np.ndarray
-    future_raw: np.ndarray
-    mask_raw: np.ndarray
-    observed_raw: np.ndarray
-    starts: list
-    subactions: list
 
 
 @dataclasses.dataclass
@@ -141,32 +116,23 @@ def parse_validation(spec, dataset):
     """
     if spec in (None, "", "none"):
         return None
-    text = str(spec).strip()
-    if dataset == "cmu":
-        if not text.isdigit() or int(text) < 1:
-            raise ValueError(f"--validation={spec!r}: for cmu, a training trial number "
-                             f"(1-{cmu.TRAIN_TRIALS[-1]}, e.g. 5)")
-        return int(text)
-    if dataset not in ("h36m", "synthetic"):
-        raise ValueError(f"unknown dataset {dataset!r}; expected one of {', '.join(DATASETS)}")
-    digits = text[1:] if text[:1] in ("S", "s") else text
-    subjects = ", ".join(f"S{s}" for s in h36m.TRAIN_SUBJECTS)
-    if not digits.isdigit() or int(digits) not in h36m.TRAIN_SUBJECTS:
-        why = " (S5 is the test subject)" if digits == str(h36m.TEST_SUBJECT) else ""
-        raise ValueError(f"--validation={spec!r}: for {dataset}, one of the training subjects "
-                         f"{subjects}{why}")
-    return int(digits)
+    return layout(dataset).parse_holdout(spec, dataset)
+
+
+def layout(dataset):
+    """The module that knows a dataset's files and windows (``h36m``, ``cmu``,
+    ``synthetic``): its ``ACTIONS``, ``TOP``, ``file_lists``, ``test_windows``..."""
+    from data_utils import synthetic
+    layouts = {"h36m": h36m, "cmu": cmu, "synthetic": synthetic}
+    try:
+        return layouts[dataset]
+    except KeyError:
+        raise ValueError(f"unknown dataset {dataset!r}; expected one of "
+                         f"{', '.join(DATASETS)}") from None
 
 
 def _actions_of(dataset):
-    from data_utils.synthetic import SYNTHETIC_ACTIONS
-    if dataset == "h36m":
-        return h36m.ACTIONS
-    if dataset == "cmu":
-        return cmu.ACTIONS
-    if dataset == "synthetic":
-        return SYNTHETIC_ACTIONS
-    raise ValueError(f"unknown dataset {dataset!r}; expected one of {', '.join(DATASETS)}")
+    return layout(dataset).ACTIONS
 
 
 def _warn_missing(where):
@@ -187,35 +153,6 @@ def _read_all(source, relpaths, ncols, cache_dir, missing):
     return out
 
 
-def _cmu_windows(seq, where, protocol, stats, label):
-    """``(TestWindows, None)`` from one 50 Hz CMU sequence, or ``(None, reason)``."""
-    if seq is None:
-        return None, f"{label} file {where} missing"
-    seq = seq[::2]
-    if len(seq) < OBSERVED + HORIZON + 1:
-        return None, f"{label} file {where} has only {len(seq)} frames at 25 Hz"
-    starts = cmu_test_starts(len(seq), protocol, OBSERVED + HORIZON)
-    windows = np.stack([seq[s:s + OBSERVED + HORIZON] for s in starts])
-    return _test_windows(windows, stats, starts, [1] * len(starts), mask_from_window=True), None
-
-
-def _h36m_windows(raw, subject, action, top, protocol, stats, label):
-    """``(TestWindows, None)`` from the two 50 Hz sub-actions of one subject's
-    action in ``raw`` (the test protocol's draw), or ``(None, reason)``."""
-    seqs = [raw.get((subject, action, sa)) for sa in h36m.SUBACTIONS]
-    wheres = [f"{top}/{h36m.relpath(subject, action, sa)}" for sa in h36m.SUBACTIONS]
-    absent = [w for s, w in zip(seqs, wheres) if s is None]
-    if absent:
-        return None, f"{label} file(s) missing: " + ", ".join(absent)
-    seqs = [s[::2] for s in seqs]
-    if min(len(s) for s in seqs) < 150 + 17:
-        return None, f"{label} sequence too short for the protocol ({', '.join(wheres)})"
-    draws = h36m_test_starts(len(seqs[0]), len(seqs[1]), protocol)
-    windows = np.stack([seqs[sa - 1][s:s + OBSERVED + HORIZON] for sa, s in draws])
-    return _test_windows(windows, stats, [s for _, s in draws], [sa for sa, _ in draws],
-                         mask_from_window=False), None
-
-
 def _keep(action, made, windows, skipped):
     """File a ``(TestWindows, None)`` / ``(None, reason)`` pair under ``action``."""
     made_windows, reason = made
@@ -223,18 +160,6 @@ def _keep(action, made, windows, skipped):
         skipped[action] = reason
     else:
         windows[action] = made_windows
-
-
-def _test_windows(windows, stats, starts, subs, mask_from_window):
-    norm = stats.normalize(windows)
-    # Round trip through the statistics, as the reference evaluation does.
-    round_trip = stats.unnormalize(norm)
-    return TestWindows(
-        observed=norm[:, :OBSERVED],
-        future_raw=round_trip[:, OBSERVED:],
-        mask_raw=round_trip if mask_from_window else round_trip[:, OBSERVED:],
-        observed_raw=round_trip[:, :OBSERVED],
-        starts=starts, subactions=subs)
 
 
 def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=None,
@@ -282,113 +207,82 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
     num_windows(validation_protocol)
     actions = parse_actions(actions, name) if isinstance(actions, (str, type(None))) else tuple(actions)
     holdout = parse_validation(validation, name)
-    if name == "synthetic":
-        # Generated only into the cache; a data_dir must hold a generated copy.
-        from data_utils.synthetic import synthetic_root
-        root = data_dir or synthetic_root(synthetic_seed, cache_dir)
-    else:
-        root = data_dir
-    top = cmu.TOP if name == "cmu" else h36m.TOP
-    source = MotionSource(root, top, generated="require" if name == "synthetic" else "refuse")
+    files = layout(name)
+    source = MotionSource(files.root(data_dir, synthetic_seed=synthetic_seed, cache_dir=cache_dir),
+                          files.TOP, generated=files.GENERATED)
     skeleton = get_skeleton(name)
-    ncols = skeleton.num_dims
-    missing = []
-
-    if name == "cmu":
-        train_paths = [((a, t), cmu.train_relpath(a, t)) for a in actions for t in cmu.TRAIN_TRIALS]
-        # Walking has extra training trials in some releases: take what exists.
-        for a in actions:
-            t = cmu.TRAIN_TRIALS[-1] + 1
-            while source.locate(cmu.train_relpath(a, t)) is not None:
-                train_paths.append(((a, t), cmu.train_relpath(a, t)))
-                t += 1
-        test_paths = [((a, 1), cmu.test_relpath(a)) for a in actions]
-        validation_paths = ([((a, holdout), cmu.train_relpath(a, holdout)) for a in actions]
-                            if holdout is not None else [])
-        train_paths = [p for p in train_paths if p[0][1] != holdout]
-    else:
-        subjects = h36m.TRAIN_SUBJECTS
-        train_paths = [((s, a, sa), h36m.relpath(s, a, sa))
-                       for s in subjects for a in actions for sa in h36m.SUBACTIONS]
-        test_paths = [((h36m.TEST_SUBJECT, a, sa), h36m.relpath(h36m.TEST_SUBJECT, a, sa))
-                      for a in actions for sa in h36m.SUBACTIONS]
-        validation_paths = [p for p in train_paths if p[0][0] == holdout]
-        train_paths = [p for p in train_paths if p[0][0] != holdout]
-
+    train_paths, test_paths, validation_paths = files.file_lists(source, actions, holdout)
     if not any(source.locate(rel) for _, rel in train_paths + test_paths):
         raise DataError(
             f"{source.path}: none of the expected {name} files found (looked for e.g. "
-            f"{top}/{(train_paths + test_paths)[0][1]}); is --data_dir the right archive or folder?")
+            f"{files.TOP}/{(train_paths + test_paths)[0][1]}); is --data_dir the right archive "
+            "or folder?")
 
+    missing = []
     train_raw = {}
     if load_train or stats is None:
-        train_raw = _read_all(source, train_paths, ncols, cache_dir, missing)
+        train_raw = _read_all(source, train_paths, skeleton.num_dims, cache_dir, missing)
         if not train_raw and stats is None:
             raise DataError(f"{source.path}: no training file of {name} found")
-    test_raw = _read_all(source, test_paths, ncols, cache_dir, missing)
-    validation_raw = _read_all(source, validation_paths, ncols, cache_dir, missing)
+    test_raw = _read_all(source, test_paths, skeleton.num_dims, cache_dir, missing)
+    validation_raw = _read_all(source, validation_paths, skeleton.num_dims, cache_dir, missing)
     if holdout is not None and not validation_raw:
         raise DataError(f"{source.path}: --validation={validation}: none of the held-out files "
-                        f"found (looked for e.g. {top}/{validation_paths[0][1]})")
-
-    if stats is None:
-        stats = compute_stats(list(train_raw.values()), name)
-    else:
-        if stats.num_raw_dims != ncols:
-            raise ValueError(
-                f"statistics have {stats.num_raw_dims} raw dims ({stats.dataset}); {name} "
-                f"data has {ncols}")
-        if dataset_family(stats.dataset) != dataset_family(name):
-            raise ValueError(
-                f"statistics belong to {stats.dataset!r}, the data is {name!r}")
-
-    train_names = [f"{top}/{rel}" for key, rel in train_paths if key in train_raw]
-    train_coverage = {}
-    if train_raw:
-        for key, _ in train_paths:  # h36m keys (subject, action, sub-action); cmu (action, trial)
-            entry = train_coverage.setdefault(key[0] if name == "cmu" else key[1],
-                                              {"files": 0, "expected": 0, "frames": 0})
-            entry["expected"] += 1
-            if key in train_raw:
-                entry["files"] += 1
-                entry["frames"] += sum(len(train_raw[key][phase::2])
-                                       for phase in range(train_phases))
-    # Phase p is the 25 Hz subsampling starting at 50 Hz frame p; each
-    # recording contributes one sequence per phase (TrainWindowSampler draws
-    # sequences uniformly, so the action mix does not change).
-    train_sequences = [stats.normalize(train_raw[key][phase::2]) for key, _ in train_paths
-                       if key in train_raw for phase in range(train_phases)]
+                        f"found (looked for e.g. {files.TOP}/{validation_paths[0][1]})")
+    stats = _statistics(stats, train_raw, name, skeleton.num_dims)
 
     test, skipped = {}, {}
     validation_windows, validation_skipped = {}, {}
     for a in actions:
-        if name == "cmu":
-            _keep(a, _cmu_windows(test_raw.get((a, 1)), f"{top}/{cmu.test_relpath(a)}",
-                                  protocol, stats, "test"), test, skipped)
-            if holdout is not None:
-                _keep(a, _cmu_windows(validation_raw.get((a, holdout)),
-                                      f"{top}/{cmu.train_relpath(a, holdout)}",
-                                      validation_protocol, stats, "validation"),
-                      validation_windows, validation_skipped)
-            continue
-        _keep(a, _h36m_windows(test_raw, h36m.TEST_SUBJECT, a, top, protocol, stats, "test"),
-              test, skipped)
+        _keep(a, files.test_windows(test_raw, a, files.TOP, protocol, stats), test, skipped)
         if holdout is not None:
-            _keep(a, _h36m_windows(validation_raw, holdout, a, top, validation_protocol,
-                                   stats, "validation"), validation_windows, validation_skipped)
-    holdout_name = None
-    if holdout is not None:
-        holdout_name = f"trial {holdout}" if name == "cmu" else f"S{holdout}"
+            _keep(a, files.validation_windows(validation_raw, a, holdout, files.TOP,
+                                              validation_protocol, stats),
+                  validation_windows, validation_skipped)
+    return MotionDataset(
+        name=name, protocol=protocol, skeleton=skeleton, stats=stats, actions=tuple(actions),
+        # Phase p is the 25 Hz subsampling starting at 50 Hz frame p; each
+        # recording contributes one sequence per phase (TrainWindowSampler draws
+        # sequences uniformly, so the action mix does not change).
+        train_sequences=[stats.normalize(train_raw[key][phase::2]) for key, _ in train_paths
+                         if key in train_raw for phase in range(train_phases)],
+        train_names=[f"{files.TOP}/{rel}" for key, rel in train_paths if key in train_raw],
+        test=test, skipped=skipped, missing_files=missing,
+        validation_holdout=files.holdout_name(holdout) if holdout is not None else None,
+        validation=validation_windows, validation_skipped=validation_skipped,
+        validation_names=[f"{files.TOP}/{rel}" for key, rel in validation_paths
+                          if key in validation_raw],
+        validation_protocol=validation_protocol if holdout is not None else None,
+        train_coverage=_coverage(files, train_paths, train_raw, train_phases),
+        train_phases=train_phases)
 
-    return MotionDataset(name=name, protocol=protocol, skeleton=skeleton, stats=stats,
-                         actions=tuple(actions), train_sequences=train_sequences,
-                         train_names=train_names, test=test, skipped=skipped,
-                         missing_files=missing, validation_holdout=holdout_name,
-                         validation=validation_windows, validation_skipped=validation_skipped,
-                         validation_names=[f"{top}/{rel}" for key, rel in validation_paths
-                                           if key in validation_raw],
-                         validation_protocol=validation_protocol if holdout is not None else None,
-                         train_coverage=train_coverage, train_phases=train_phases)
+
+def _statistics(stats, train_raw, name, ncols):
+    """``stats`` checked against the data, or computed from the training files."""
+    if stats is None:
+        return compute_stats(list(train_raw.values()), name)
+    if stats.num_raw_dims != ncols:
+        raise ValueError(f"statistics have {stats.num_raw_dims} raw dims ({stats.dataset}); "
+                         f"{name} data has {ncols}")
+    if dataset_family(stats.dataset) != dataset_family(name):
+        raise ValueError(f"statistics belong to {stats.dataset!r}, the data is {name!r}")
+    return stats
+
+
+def _coverage(files, train_paths, train_raw, train_phases):
+    """Action -> ``{"files", "expected", "frames"}`` of the training files read
+    (frames as trained on: every other one per phase); empty when none were read."""
+    coverage = {}
+    if not train_raw:
+        return coverage
+    for key, _ in train_paths:
+        entry = coverage.setdefault(files.coverage_action(key),
+                                    {"files": 0, "expected": 0, "frames": 0})
+        entry["expected"] += 1
+        if key in train_raw:
+            entry["files"] += 1
+            entry["frames"] += sum(len(train_raw[key][phase::2]) for phase in range(train_phases))
+    return coverage
 
 
 def dataset_family(name):

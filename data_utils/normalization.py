@@ -6,7 +6,6 @@ at the full 50 Hz rate; dims with std < 1e-4 are dropped (54 remain for H3.6M,
 """
 
 import json
-import os
 
 import numpy as np
 

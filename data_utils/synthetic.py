@@ -92,3 +92,22 @@ def synthetic_root(seed=0, cache_dir=None):
         with open(marker, "w") as f:
             f.write("ok\n")
     return os.path.join(base, h36m.TOP)
+
+
+# --------------------------------------------------------------- the layout
+# The H3.6M layout's files and windows, with its own actions and root.
+from data_utils.h36m import (TOP, coverage_action, file_lists, holdout_name,  # noqa: E402,F401
+                             test_windows, validation_windows)
+
+ACTIONS = SYNTHETIC_ACTIONS
+GENERATED = "require"  # a data_dir must hold a generated copy (never written there)
+
+
+def root(data_dir, synthetic_seed=0, cache_dir=None, **_):
+    """A generated copy the user points at, else the cache's (made on first use)."""
+    return data_dir or synthetic_root(synthetic_seed, cache_dir)
+
+
+def parse_holdout(spec, dataset="synthetic"):
+    from data_utils.h36m import parse_holdout as h36m_holdout
+    return h36m_holdout(spec, dataset)

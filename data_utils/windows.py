@@ -8,10 +8,15 @@ file. ``"256"`` draws 256 windows the same way. Observed frames are
 ``[s, s + 50)`` and ground truth ``[s + 50, s + 75)``.
 """
 
+import dataclasses
+
 import numpy as np
 
-__all__ = ["PROTOCOLS", "TEST_SEED", "h36m_test_starts", "cmu_test_starts",
-           "TrainWindowSampler"]
+__all__ = ["PROTOCOLS", "TEST_SEED", "OBSERVED", "HORIZON", "h36m_test_starts",
+           "cmu_test_starts", "TestWindows", "make_test_windows", "TrainWindowSampler"]
+
+OBSERVED = 50  # frames given to the model (2 s at 25 Hz)
+HORIZON = 25   # frames it predicts (1 s)
 
 TEST_SEED = 1234567890
 PROTOCOLS = {"srnn8": 8, "256": 256}
@@ -40,6 +45,43 @@ def cmu_test_starts(length, protocol="srnn8", window=75):
     """[start] of the CMU protocol on a test file of ``length`` frames at 25 Hz."""
     rng = np.random.RandomState(TEST_SEED)
     return [int(rng.randint(0, length - window)) for _ in range(num_windows(protocol))]
+
+
+@dataclasses.dataclass
+class TestWindows:
+    """The test windows of one action.
+
+    Attributes:
+      observed: ``[n, 50, d]`` normalised observed frames (model input).
+      future_raw: ``[n, 25, D]`` ground truth, raw (dropped dims at train mean).
+      mask_raw: frames whose std decides the metric's kept columns.
+      observed_raw: ``[n, 50, D]`` observed frames, raw (plots).
+      starts: window starts (25 Hz frames).
+      subactions: sub-action (H3.6M) or trial (CMU) of each window.
+    """
+    observed: np.ndarray
+    future_raw: np.ndarray
+    mask_raw: np.ndarray
+    observed_raw: np.ndarray
+    starts: list
+    subactions: list
+
+
+
+def make_test_windows(windows, stats, starts, subs, mask_from_window):
+    """``TestWindows`` of ``windows`` (``[n, 75, D]`` raw 25 Hz frames): the observed
+    frames normalised, and raw frames after a round trip through the statistics
+    (dropped dims at their training mean). ``mask_from_window``: the column mask's
+    frames are the whole window (CMU), else its future (H3.6M)."""
+    norm = stats.normalize(windows)
+    # Round trip through the statistics, as the reference evaluation does.
+    round_trip = stats.unnormalize(norm)
+    return TestWindows(
+        observed=norm[:, :OBSERVED],
+        future_raw=round_trip[:, OBSERVED:],
+        mask_raw=round_trip if mask_from_window else round_trip[:, OBSERVED:],
+        observed_raw=round_trip[:, :OBSERVED],
+        starts=starts, subactions=subs)
 
 
 class TrainWindowSampler:
