@@ -73,7 +73,7 @@ def evaluation_shards(intra_op, inter_op):
     H3 nodes); ``keras_predictor(shards=n)`` with one shard per inter-op thread
     keeps every core busy in between: a full H3.6M evaluation
     with S11 validation, 1.19x faster on 2 cores (``benchmarks/evaluation.py``,
-    ``results/evaluation_sharded_h36m.json``). Otherwise 1.
+    ``results/speed/epyc_avx2/evaluation_sharded_h36m.json``). Otherwise 1.
     """
     return int(inter_op) if intra_op == 1 and inter_op > 1 else 1
 

@@ -1,7 +1,7 @@
 """Publish a training run: evaluation under both protocols, curves and a run record.
 
   python tools/publish_run.py --model_dir=runs/h36m_paper --data_dir=/data/h3.6m.zip \\
-      --output_dir=results/h36m_paper_settings [--checkpoint=N, A,B,... or A-B] \\
+      --output_dir=results/h36m/h36m_paper_settings [--checkpoint=N, A,B,... or A-B] \\
       [--pretrained_dir=pretrained/h36m] \\
       [--compare=runs/other_run,results/published_folder] [--plot_actions=walking]
 
