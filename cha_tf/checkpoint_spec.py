@@ -42,7 +42,7 @@ def check_spec(spec):
 def define_checkpoint_flag(help_text, flag_values=None):
     """Define ``--checkpoint`` (default None: the latest) with ``check_spec`` as its validator."""
     from absl import flags
-    flag_values = flag_values or flags.FLAGS
+    flag_values = flags.FLAGS if flag_values is None else flag_values
     holder = flags.DEFINE_string("checkpoint", None, help_text, flag_values=flag_values)
 
     def valid(value):
