@@ -17,6 +17,7 @@ _LAZY = {
     "HierarchicalEncoder": "cha_tf.encoder",
     "DLoss": "cha_tf.losses",
     "d_loss": "cha_tf.losses",
+    "load_preset": "cha_tf.preset",
 }
 
 

@@ -65,8 +65,7 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         if checkpoint is not None:
             raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); "
                              f"--checkpoint={checkpoint} does not apply")
-        preset.load_weights(model, model_dir)
-        path = os.path.join(model_dir, preset.WEIGHTS_FILE)
+        path = preset.load_weights(model, model_dir)
         _check_stats(model_dir, stats, model)
         return model, stats, config, path
     ckpt_dir = os.path.join(model_dir, "checkpoints")

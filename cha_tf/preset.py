@@ -1,28 +1,50 @@
-"""The pretrained folder: a model's weights as float16 arrays beside its config and statistics.
+"""The pretrained folder (a preset): a model's weights beside its config and statistics.
 
-A folder holds ``weights.npz`` (one array per variable, keyed by its path inside
-the model, ``weight_key``), the run's ``config.json`` and ``stats.json``.
-``cha_tf.loading`` reads such a folder wherever a run directory is accepted;
+Laid out like a KerasHub preset: ``model.weights.h5`` is Keras's own weights
+file (written by ``model.save_weights``, its arrays then stored as float16 to
+halve it; ``model.load_weights`` reads it into a float32 model exactly),
+``config.json`` the run's record with the model's Keras config under
+``"model"``, ``stats.json`` the normalisation statistics. ``load_preset(path)``
+returns the built model and its statistics in one call; with plain Keras::
+
+    config = json.load(open("pretrained/h36m/config.json"))["model"]
+    model = cha_tf.CHA.from_config(config)
+    model.build((None, model.observed_frames, model.num_dims))
+    model.load_weights("pretrained/h36m/model.weights.h5")
+
+Folders written before 2026-12-21 hold ``weights.npz`` (one float16 array per
+variable, keyed by ``weight_key``) instead; they load the same way here.
+``cha_tf.loading`` reads a folder wherever a run directory is accepted;
 ``python -m cha_tf.pretrained`` (``cha_tf/pretrained.py``) makes one from a run.
-Loading casts the weights back to float32; the published results of a folder
-are computed from the rounded weights, so they reproduce exactly.
+The published results of a folder are computed from its rounded weights, so
+they reproduce exactly.
 """
 
-
+import json
 import os
 import shutil
 import tempfile
 
 import numpy as np
 
-__all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights", "assign_weights",
-           "weight_key"]
+__all__ = ["WEIGHTS_FILE", "LEGACY_WEIGHTS_FILE", "is_pretrained", "weights_file",
+           "save_pretrained", "load_weights", "load_preset", "assign_weights", "weight_key"]
 
-WEIGHTS_FILE = "weights.npz"
+WEIGHTS_FILE = "model.weights.h5"  # what folders hold (Keras's weights format)
+LEGACY_WEIGHTS_FILE = "weights.npz"  # what folders written before 2026-12-21 hold
+
+
+def weights_file(path):
+    """The weights file of the pretrained folder ``path`` (Keras's, else the legacy
+    ``weights.npz``), or None when ``path`` is no pretrained folder."""
+    for name in (WEIGHTS_FILE, LEGACY_WEIGHTS_FILE):
+        if os.path.isfile(os.path.join(path, name)):
+            return os.path.join(path, name)
+    return None
 
 
 def is_pretrained(path):
-    return os.path.isfile(os.path.join(path, WEIGHTS_FILE))
+    return weights_file(path) is not None
 
 
 def weight_key(variable):
@@ -47,17 +69,15 @@ def save_pretrained(model, stats, config, output_dir, dtype="float16", source=No
     if os.path.exists(output_dir):
         raise FileExistsError(f"{output_dir} already exists; pretrained folders are never "
                               "overwritten")
-    arrays = {}
     for v in model.weights:
         value = np.asarray(v.numpy())
         if np.abs(value).max(initial=0) >= np.finfo(dtype).max:
             raise ValueError(f"{v.path} does not fit {dtype} (max |w| {np.abs(value).max()})")
-        arrays[weight_key(v)] = value.astype(dtype)
     parent = os.path.dirname(os.path.abspath(output_dir))
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".pretrained-", dir=parent)
     try:
-        np.savez_compressed(os.path.join(tmp, WEIGHTS_FILE), **arrays)
+        num_weights = _save_keras_weights(model, os.path.join(tmp, WEIGHTS_FILE), dtype)
         model_config = model.get_config()
         trained_precision = model_config.get("precision")
         if precision is not None:
@@ -67,7 +87,7 @@ def save_pretrained(model, stats, config, output_dir, dtype="float16", source=No
                                  f"{precision!r}")
             model_config["precision"] = precision
         config = dict(config, model=model_config, pretrained={
-            "dtype": dtype, "source": source, "num_weights": len(arrays),
+            "dtype": dtype, "source": source, "num_weights": num_weights,
             "trained_precision": trained_precision})
         run_config.write_json_atomic(os.path.join(tmp, run_config.CONFIG_FILE), config)
         run_config.write_json_atomic(os.path.join(tmp, run_config.STATS_FILE), stats)
@@ -97,9 +117,67 @@ def assign_weights(model, arrays, source):
         v.assign(np.asarray(arrays[k]).astype(v.dtype))
 
 
+def _save_keras_weights(model, file, dtype):
+    """``model.save_weights``, its arrays stored as ``dtype`` (float16 halves the
+    file; HDF5 does not reclaim deleted data, so the file is copied over, groups
+    and attributes as Keras wrote them); returns how many arrays it holds."""
+    import h5py
+    full = file[:-len(".weights.h5")] + ".float32.weights.h5"
+    model.save_weights(full)
+    count = [0]
+
+    def copy(source, target):
+        for key, value in source.attrs.items():
+            target.attrs[key] = value
+        for name, item in source.items():
+            if isinstance(item, h5py.Dataset):
+                data = item[()]
+                stored = target.create_dataset(name, data=data.astype(dtype)
+                                               if data.dtype.kind == "f" else data)
+                for key, value in item.attrs.items():
+                    stored.attrs[key] = value
+                count[0] += 1
+            else:
+                copy(item, target.create_group(name))
+
+    try:
+        with h5py.File(full, "r") as source, h5py.File(file, "w") as target:
+            copy(source, target)
+    finally:
+        os.remove(full)
+    return count[0]
+
+
 def load_weights(model, path):
-    """Assign a pretrained folder's weights to a built ``model`` (float32)."""
-    file = os.path.join(path, WEIGHTS_FILE)
-    with np.load(file) as data:
-        stored = {k: data[k] for k in data.files}
-    assign_weights(model, stored, file)
+    """Assign a pretrained folder's weights to a built ``model`` (float32): Keras's
+    ``model.load_weights`` of ``model.weights.h5``, or a legacy ``weights.npz``."""
+    file = weights_file(path)
+    if file is None:
+        raise FileNotFoundError(f"{path} is not a pretrained folder: neither {WEIGHTS_FILE} "
+                                f"nor {LEGACY_WEIGHTS_FILE}")
+    if file.endswith(LEGACY_WEIGHTS_FILE):
+        with np.load(file) as data:
+            stored = {k: data[k] for k in data.files}
+        assign_weights(model, stored, file)
+        return file
+    try:
+        model.load_weights(file)
+    except ValueError as e:
+        raise ValueError(f"{file} does not match the model: {(str(e).splitlines() or [''])[0]}") from None
+    return file
+
+
+def load_preset(path, **model_overrides):
+    """``(model, stats)``: the built CHA of a pretrained folder with its weights, and
+    its normalisation statistics (``data_utils.NormStats``), in one call.
+    ``model_overrides``: how, not what, it computes (e.g. ``precision="float32"``)."""
+    import data_utils
+    from cha_tf.model import CHA
+    with open(os.path.join(path, "config.json")) as f:
+        config = json.load(f)
+    with open(os.path.join(path, "stats.json")) as f:
+        stats = data_utils.NormStats.from_dict(json.load(f))
+    model = CHA.from_config({**config["model"], **model_overrides})
+    model.build((None, model.observed_frames, model.num_dims))
+    load_weights(model, path)
+    return model, stats

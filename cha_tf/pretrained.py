@@ -7,9 +7,9 @@
   python -m cha_tf.pretrained --model_dir=runs/h36m_swa --checkpoint=1000-6000 \\
       --output_dir=pretrained/h36m_swa      # every evaluated step from 1000 to 6000
 
-A pretrained folder holds ``weights.npz`` (one float16 array per variable,
-keyed by its path inside the model), the run's ``config.json`` and
-``stats.json`` (the format: ``cha_tf.preset``). ``cha_tf.loading.load_run``
+A pretrained folder holds ``model.weights.h5`` (Keras's weights file, its
+arrays stored as float16), the run's ``config.json`` and ``stats.json`` (the
+format: ``cha_tf.preset``). ``cha_tf.loading.load_run``
 (and so ``eval.py --model_dir`` and ``python -m cha_tf.export --model_dir``)
 reads such a folder like a run directory. Loading casts the weights back to float32; the
 published results of a pretrained folder are computed from the rounded
@@ -18,11 +18,11 @@ weights, so they reproduce exactly.
 
 import os
 
-from cha_tf.preset import (WEIGHTS_FILE, assign_weights, is_pretrained, load_weights,  # noqa: F401
-                           save_pretrained, weight_key)
+from cha_tf.preset import (LEGACY_WEIGHTS_FILE, WEIGHTS_FILE, assign_weights,  # noqa: F401
+                           is_pretrained, load_preset, load_weights, save_pretrained, weight_key)
 
-__all__ = ["WEIGHTS_FILE", "is_pretrained", "save_pretrained", "load_weights", "assign_weights",
-           "weight_key"]
+__all__ = ["WEIGHTS_FILE", "LEGACY_WEIGHTS_FILE", "is_pretrained", "save_pretrained",
+           "load_weights", "load_preset", "assign_weights", "weight_key"]
 
 
 def main(argv):

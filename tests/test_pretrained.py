@@ -31,9 +31,9 @@ def test_pretrained_round_trip_and_refusals(tiny_run, tmp_path):
     out = str(tmp_path / "pre")
     run_script(["-m", "cha_tf.pretrained", f"--model_dir={tiny_run}", f"--output_dir={out}"])
     assert pretrained.is_pretrained(out)
-    with np.load(os.path.join(out, pretrained.WEIGHTS_FILE)) as data:
-        assert {data[k].dtype for k in data.files} == {np.dtype("float16")}
-        assert len(data.files) == len(model.weights)
+    stored = _stored_arrays(os.path.join(out, pretrained.WEIGHTS_FILE))
+    assert {a.dtype for a in stored} == {np.dtype("float16")}
+    assert len(stored) == len(model.weights)
     loaded, loaded_stats, loaded_config, path = loading.load_run(out)
     assert loaded_stats == stats and loaded_config["model"] == model.get_config()
     for a, b in zip(model.weights, loaded.weights):  # float16-rounded copies
@@ -54,11 +54,39 @@ def test_pretrained_round_trip_and_refusals(tiny_run, tmp_path):
     for name in ("config.json", "stats.json"):
         with open(os.path.join(out, name)) as src, open(os.path.join(broken, name), "w") as dst:
             dst.write(src.read())
-    with np.load(os.path.join(out, pretrained.WEIGHTS_FILE)) as data:
-        arrays = {k: data[k] for k in data.files[1:]}
-    np.savez(os.path.join(broken, pretrained.WEIGHTS_FILE), **arrays)
+    # A legacy weights.npz folder (written before 2026-12-21) missing one array:
+    arrays = {pretrained.weight_key(v): np.asarray(v.numpy(), np.float16) for v in loaded.weights}
+    np.savez(os.path.join(broken, pretrained.LEGACY_WEIGHTS_FILE),
+             **{k: arrays[k] for k in list(arrays)[1:]})
     with pytest.raises(ValueError, match="missing"):
         loading.load_run(broken)
+    # A complete legacy folder loads to the same weights as the Keras-format one.
+    np.savez(os.path.join(broken, pretrained.LEGACY_WEIGHTS_FILE), **arrays)
+    legacy = loading.load_run(broken)[0]
+    for a, b in zip(loaded.weights, legacy.weights):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # The Keras-format folder loads with plain Keras, and with one call.
+    import keras
+    from cha_tf.model import CHA
+    plain = CHA.from_config(loaded_config["model"])
+    plain.build((None, plain.observed_frames, plain.num_dims))
+    plain.load_weights(os.path.join(out, "model.weights.h5"))
+    preset_model, preset_stats = pretrained.load_preset(out)
+    assert preset_stats.to_dict() == stats
+    for a, b, c in zip(loaded.weights, plain.weights, preset_model.weights):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+    assert isinstance(plain, keras.Model)
+
+
+def _stored_arrays(h5_file):
+    """The arrays of a Keras weights file, in file order."""
+    import h5py
+    arrays = []
+    with h5py.File(h5_file) as f:
+        f.visititems(lambda name, obj: arrays.append(obj[()]) if isinstance(obj, h5py.Dataset)
+                     else None)
+    return arrays
 
 
 PUBLISHED = sorted(glob.glob(os.path.join(ROOT, "pretrained", "*", "eval_srnn8.json")))
@@ -143,9 +171,10 @@ def test_checkpoint_averaging_is_the_mean_of_the_weights(tiny_run, tmp_path):
     assert source["checkpoint"] == run_config.checkpoint_path(os.path.abspath(tiny_run), 12)
     assert all(p.startswith(os.path.abspath(tiny_run) + os.sep)
                for p in source["averaged_checkpoints"])
-    with np.load(os.path.join(out, pretrained.WEIGHTS_FILE)) as data:
-        for k, value in want.items():
-            np.testing.assert_allclose(data[k], value, rtol=1e-6, atol=1e-7)
+    stored, _ = pretrained.load_preset(out)  # the folder's float32 arrays, read back
+    for v in stored.weights:
+        np.testing.assert_allclose(np.asarray(v), want[pretrained.weight_key(v)], rtol=1e-6,
+                                   atol=1e-7)
     j = str(tmp_path / "e.json")
     run_script(["eval.py", f"--model_dir={out}", f"--output_json={j}"])
     assert "mean of 2 checkpoints up to ckpt-12" in json.load(open(j))["model"]

@@ -328,7 +328,7 @@ def test_warm_start_from_a_run_and_from_a_pretrained_folder(tmp_path, tiny_run):
                           f"--init_from={origin}"] + TINY).stdout
         assert "warm start from" in out and "finished: complete at step 1" in out
         record = json.load(open(os.path.join(d, "config.json")))["init_from"]
-        assert record["checkpoint"].endswith(("ckpt-12", "weights.npz"))
+        assert record["checkpoint"].endswith(("ckpt-12", "model.weights.h5"))
         # Both sources hold the tiny run's 12 iterations, which this run counts on from.
         assert record["source_iterations"] == 12
         trained = _weights(_latest(d))
