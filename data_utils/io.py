@@ -212,7 +212,7 @@ def parse_motion_bytes(data, ncols, where):
         # Map the row back to its line number, counting blank lines too.
         lineno = _nth_nonblank_line(data, row)
         raise DataError(
-            f"{where}, line {lineno}: non-finite value {arr[row, col]!r} in column {col}")
+            f"{where}, line {lineno}: non-finite value {float(arr[row, col])!r} in column {int(col)}")
     return arr
 
 
