@@ -18,6 +18,8 @@ import sys
 from absl import app, flags
 
 from cha_tf import cli
+from cha_tf.choices import PRECISIONS
+from data_utils.windows import PROTOCOLS
 from cha_tf.checkpoint_spec import define_checkpoint_flag
 
 cli.define_verbose()
@@ -25,7 +27,7 @@ cli.define_verbose()
 _DATASET = flags.DEFINE_enum("dataset", None, ["h36m", "cmu", "synthetic"],
                              "Dataset (default: the trained model's own).")
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder.")
-_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"],
+_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", list(PROTOCOLS),
                               "srnn8: the 8 windows per action of the paper; 256: 256 windows.")
 _VALIDATION = flags.DEFINE_string(
     "validation", None, "Score a split held out of training instead of the test windows: a "
@@ -42,7 +44,7 @@ _CHECKPOINT = define_checkpoint_flag(
     "steps and A-B ranges (every evaluated step from A to B): the mean of their weights "
     "(stochastic weight averaging) is scored, and written nowhere.")
 _PRECISION = flags.DEFINE_enum(
-    "precision", None, ["float32", "mixed_bfloat16"],
+    "precision", None, list(PRECISIONS),
     "Compute precision of --model_dir's model (default: the one it was trained or published "
     "in); e.g. float32 for weights trained with --precision=mixed_bfloat16.")
 _SAVED_MODEL = flags.DEFINE_string("saved_model", None, "An exported EXPORT_DIR/VERSION.")

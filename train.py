@@ -13,6 +13,8 @@ import time
 from absl import app, flags
 
 from cha_tf import cli
+from cha_tf.choices import DISTANCES, LR_SCHEDULES, PRECISIONS, ROLLOUTS, STRATEGIES
+from data_utils.windows import PROTOCOLS
 
 FLAGS = flags.FLAGS
 cli.define_verbose()
@@ -24,7 +26,7 @@ _MODEL_DIR = flags.DEFINE_string(
     "model_dir", None, "Run directory: checkpoints, TensorBoard logs, config.json, stats.json.")
 _LR = flags.DEFINE_float("lr", 5e-5, "Adam learning rate (paper: 5e-5); the start of --lr_schedule.")
 _LR_SCHEDULE = flags.DEFINE_enum(
-    "lr_schedule", "constant", ["constant", "cosine", "exponential"],
+    "lr_schedule", "constant", list(LR_SCHEDULES),
     "constant (the paper) | cosine (--lr to --lr_final over --lr_decay_steps) | exponential "
     "(--lr times --lr_decay_rate per --lr_decay_steps). Counted from this run's step 0: a warm "
     "start begins the schedule again.")
@@ -41,13 +43,13 @@ _DROPOUT = flags.DEFINE_float("dropout", 0.2, "Drop rate after each H level (pap
 _WEIGHT_DECAY = flags.DEFINE_float(
     "weight_decay", 0.0, "Decoupled weight decay of the kernels (AdamW: each step, w -= lr * "
     "weight_decay * w, besides --l2's Eq. 10 term); 0 = plain Adam, the paper's.")
-_DISTANCE = flags.DEFINE_enum("distance", "l2", ["l2", "l1"], "D-loss frame distance.")
+_DISTANCE = flags.DEFINE_enum("distance", "l2", list(DISTANCES), "D-loss frame distance.")
 _SHORT_WINDOW = flags.DEFINE_integer("short_window", 20, "Frames of the short-term encoder (C).")
 _FILTERS = flags.DEFINE_list("filters", ["64", "256", "320"], "Filters per node of H1, H2, H3.")
 _FEATURE_UNITS = flags.DEFINE_integer("feature_units", 256, "Size of each encoder's feature.")
 _DECODER_UNITS = flags.DEFINE_integer("decoder_units", 256, "Hidden size of the decoder.")
 _ROLLOUT = flags.DEFINE_enum(
-    "rollout", "unrolled", ["unrolled", "loop"], "How the 25-step rollout is built: unrolled "
+    "rollout", "unrolled", list(ROLLOUTS), "How the 25-step rollout is built: unrolled "
     "(fastest steps) or a symbolic loop (starts about 3x faster; for short runs and tests).")
 _TRAIN_PHASES = flags.DEFINE_integer(
     "train_phases", 1, "25 Hz subsamplings of each 50 Hz training recording that train: 1 = "
@@ -60,7 +62,7 @@ _EVAL_EVERY = flags.DEFINE_integer(
     "eval_every", 500, "Steps between test-protocol evaluations, also run at the last step "
     "(0: none).")
 _LOG_EVERY = flags.DEFINE_integer("log_every", 10, "Steps between progress lines.")
-_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"],
+_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", list(PROTOCOLS),
                               "Test protocol of the periodic evaluation.")
 _VALIDATION = flags.DEFINE_string(
     "validation", None, "Hold part of the training data out for model selection: a training "
@@ -70,11 +72,11 @@ _VALIDATION = flags.DEFINE_string(
     "naming the step of lowest validation error (--checkpoint=best_validation in eval.py, "
     "publish_run and cha_tf.pretrained). Default: none (the paper's training set).")
 _VALIDATION_PROTOCOL = flags.DEFINE_enum(
-    "validation_protocol", None, ["srnn8", "256"],
+    "validation_protocol", None, list(PROTOCOLS),
     "With --validation: the window draw of the held-out split (default: --protocol). 256 is "
     "recommended: 8 windows per action of a held-out split are too few to choose between "
     "steps, and the test windows can stay at the paper's 8.")
-_STRATEGY = flags.DEFINE_enum("strategy", "default", ["default", "mirrored", "multi_worker"],
+_STRATEGY = flags.DEFINE_enum("strategy", "default", list(STRATEGIES),
                               "tf.distribute strategy; multi_worker reads TF_CONFIG.")
 _NUM_CPU_DEVICES = flags.DEFINE_integer(
     "num_cpu_devices", 0, "Split the CPU into this many logical devices (for --strategy=mirrored "
@@ -83,7 +85,7 @@ _DETERMINISTIC = flags.DEFINE_bool(
     "deterministic", False, "Deterministic ops, so an interrupted and resumed run ends with the "
     "same weights as an uninterrupted one (slower).")
 _PRECISION = flags.DEFINE_enum(
-    "precision", "float32", ["float32", "mixed_bfloat16"],
+    "precision", "float32", list(PRECISIONS),
     "float32, or mixed_bfloat16: encoders and decoder compute in bfloat16 (AMX/AVX512-BF16 "
     "CPUs, recent GPUs), variables and the rollout's residual sums stay float32.")
 _JIT = flags.DEFINE_bool("jit_compile", False, "Compile the training step with XLA.")

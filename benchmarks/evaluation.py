@@ -38,6 +38,7 @@ from absl import app, flags
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+from data_utils.windows import PROTOCOLS  # noqa: E402
 
 _DATASET = flags.DEFINE_enum("dataset", "synthetic", ["h36m", "cmu", "synthetic"],
                              "Dataset whose windows are scored.")
@@ -46,10 +47,10 @@ _MODEL_DIR = flags.DEFINE_string(
     "model_dir", None, "A train.py run or pretrained folder (its weights and statistics); "
     "default: a full-size CHA with fresh weights and the dataset's statistics.")
 _ACTIONS = flags.DEFINE_string("actions", "all", "Actions to score (comma list or 'all').")
-_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", ["srnn8", "256"], "Test windows.")
+_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", list(PROTOCOLS), "Test windows.")
 _VALIDATION = flags.DEFINE_string("validation", None,
                                   "Also score a held-out split, as train.py --validation.")
-_VALIDATION_PROTOCOL = flags.DEFINE_enum("validation_protocol", None, ["srnn8", "256"],
+_VALIDATION_PROTOCOL = flags.DEFINE_enum("validation_protocol", None, list(PROTOCOLS),
                                          "The held-out split's windows (default --protocol).")
 _EVALUATIONS = flags.DEFINE_integer("evaluations", 3, "Evaluations timed per predictor.",
                                     lower_bound=2)

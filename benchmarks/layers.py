@@ -17,11 +17,12 @@ from absl import app, flags
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from cha_tf.choices import PRECISIONS  # noqa: E402
 
 _BATCHES = flags.DEFINE_list("batches", ["16", "1"], "Batch sizes to time.")
 _FRAMES = flags.DEFINE_integer("frames", 20, "Frames per window (the short window).")
 _RUNS = flags.DEFINE_integer("runs", 15, "Timed runs per cell (the best is reported).")
-_PRECISION = flags.DEFINE_enum("precision", "float32", ["float32", "mixed_bfloat16"],
+_PRECISION = flags.DEFINE_enum("precision", "float32", list(PRECISIONS),
                                "Compute precision of the levels.")
 
 

@@ -28,6 +28,7 @@ from absl import app, flags
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+from cha_tf.choices import PRECISIONS  # noqa: E402
 
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.")
 _TRAIN_STEPS = flags.DEFINE_integer("train_steps", 10, "Timed training steps per setting.")
@@ -50,7 +51,7 @@ _INFERENCE_SETS = flags.DEFINE_list(
 _INFERENCE_ROUNDS = flags.DEFINE_integer(
     "inference_rounds", 8, "With --only=inference: rounds of timed calls alternating "
     "between the sets (5 at batch 1 and 2 at batch 64 per set and graph each round).")
-_PRECISIONS = flags.DEFINE_list("precisions", ["float32", "mixed_bfloat16"],
+_PRECISIONS = flags.DEFINE_list("precisions", list(PRECISIONS),
                                 "CHA precisions to time (training and latency).")
 _BATCHES = flags.DEFINE_list("batches", ["16", "64"], "CHA training batch sizes to time.")
 _THREADS = flags.DEFINE_integer("threads", 0, "Intra-op threads (0: automatic, as train.py; "

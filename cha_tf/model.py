@@ -4,14 +4,12 @@ import keras
 from keras import ops
 
 from cha_tf.cem_encoder import ConvEncoder2D
+from cha_tf.choices import PRECISIONS, ROLLOUTS  # PRECISIONS re-exported as cha_tf.model.PRECISIONS
 from cha_tf.encoder import HierarchicalEncoder
 from cha_tf.losses import d_loss, l2_penalty
 from cha_tf.skeleton import build_hierarchy, get_skeleton
 
 __all__ = ["CHA", "PRECISIONS"]
-
-# Compute precisions of the model (``CHA(precision=...)``).
-PRECISIONS = ("float32", "mixed_bfloat16")
 
 
 @keras.saving.register_keras_serializable(package="cha_tf")
@@ -106,7 +104,7 @@ class CHA(keras.Model):
         self.l2 = float(l2)
         self.distance = distance
         self.encoder_type = encoder_type
-        if rollout not in ("loop", "unrolled"):
+        if rollout not in ROLLOUTS:
             raise ValueError(f"rollout must be 'loop' or 'unrolled', got {rollout!r}")
         self.rollout = rollout
         self.num_dims = len(self.used_dims)

@@ -7,9 +7,9 @@ default.
 
 import keras
 
-__all__ = ["LR_SCHEDULES", "learning_rate_schedule", "adam_optimizer"]
+from cha_tf.choices import LR_SCHEDULES
 
-LR_SCHEDULES = ("constant", "cosine", "exponential")
+__all__ = ["LR_SCHEDULES", "learning_rate_schedule", "adam_optimizer"]
 
 
 def learning_rate_schedule(lr, schedule="constant", decay_steps=0, final_lr=0.0,

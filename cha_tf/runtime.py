@@ -12,6 +12,8 @@ import os
 
 import tensorflow as tf
 
+from cha_tf.choices import STRATEGIES
+
 __all__ = ["SMALL_MACHINE_CORES", "resolve_threads", "set_threads", "evaluation_shards",
            "split_cpu_devices", "make_strategy", "worker_info"]
 
@@ -98,7 +100,7 @@ def make_strategy(name):
         if not os.environ.get("TF_CONFIG"):
             raise ValueError("--strategy=multi_worker needs the TF_CONFIG environment variable")
         return tf.distribute.MultiWorkerMirroredStrategy()
-    raise ValueError(f"unknown strategy {name!r}; expected default, mirrored or multi_worker")
+    raise ValueError(f"unknown strategy {name!r}; expected one of {', '.join(STRATEGIES)}")
 
 
 def worker_info():

@@ -34,6 +34,7 @@ import tempfile
 from absl import app, flags
 
 from cha_tf import cli
+from cha_tf.choices import PRECISIONS
 from cha_tf.checkpoint_spec import define_checkpoint_flag
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -58,7 +59,7 @@ _COMPARE = flags.DEFINE_list("compare", [], "Other run directories (or published
                               "folders, with their logs and run.json) drawn in the curves.")
 _PLOT_ACTIONS = flags.DEFINE_string("plot_actions", "walking", "Actions eval.py draws.")
 _PRECISION = flags.DEFINE_enum(
-    "precision", None, ["float32", "mixed_bfloat16"],
+    "precision", None, list(PRECISIONS),
     "Compute precision of the published numbers and of the pretrained folder's model "
     "(default: the run's own; float32 for a bf16-trained run's weights at full precision).")
 # Gaps between logged steps longer than this are pauses (stopped sessions), not compute.
