@@ -242,6 +242,19 @@ def _initial_weights(model_kwargs, model_dir):
 
 
 def main(argv):
+    """Train (``_train``); a start refused before it wrote anything leaves no new directory."""
+    model_dir = os.path.abspath(_MODEL_DIR.value) if _MODEL_DIR.value else None
+    created = bool(model_dir) and not os.path.exists(model_dir)
+    try:
+        return _train(argv)
+    except BaseException:
+        if created:
+            from cha_tf import run_dir
+            run_dir.discard_if_unused(model_dir)
+        raise
+
+
+def _train(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     _validate()

@@ -13,24 +13,25 @@ import os
 
 import numpy as np
 
-from cha_tf import preset
+from cha_tf import preset, run_config
 from cha_tf.checkpoint_spec import CheckpointError, range_part
-from cha_tf.run_config import (available_steps, checkpoint_path, checkpoint_step, named_steps,
+from cha_tf.run_config import (available_steps, checkpoint_path, checkpoint_step,
                                read_run_config, read_stats, resolve_checkpoint_spec)
 
-__all__ = ["load_run", "load_checkpoints", "average_checkpoints", "restore_weights"]
+__all__ = ["load_run", "load_checkpoints", "average_checkpoints", "restore_weights",
+           "named_steps"]
 
 
-def _named_steps(model_dir, spec):
+def named_steps(model_dir, spec):
     """The steps ``spec`` names (``run_config.named_steps``), ``[]`` for the latest,
     ``best_validation`` or a path; a pretrained folder (one set of weights) takes
-    no step."""
+    no step: a ValueError."""
     text = str(spec or "").strip()
     names_steps = "," in text or text.isdigit() or range_part(text) is not None
     if names_steps and preset.is_pretrained(model_dir):
         raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); "
                          f"--checkpoint={text} does not apply")
-    return named_steps(model_dir, spec) or []
+    return run_config.named_steps(model_dir, spec) or []
 
 
 def load_run(model_dir, checkpoint=None, model_overrides=None):
@@ -70,7 +71,7 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         return model, stats, config, path
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     checkpoint = resolve_checkpoint_spec(model_dir, checkpoint)
-    steps = _named_steps(model_dir, checkpoint)
+    steps = named_steps(model_dir, checkpoint)
     if len(steps) > 1:
         raise ValueError(
             f"--checkpoint={checkpoint} names {len(steps)} steps, a weight average: score it "
@@ -172,7 +173,7 @@ def load_checkpoints(model_dir, checkpoint=None, model_overrides=None):
     Returns ``(model, stats_dict, config, paths)``: the one checkpoint loaded,
     or the averaged ones in the order named.
     """
-    steps = _named_steps(model_dir, checkpoint)
+    steps = named_steps(model_dir, checkpoint)
     if len(steps) > 1:
         return average_checkpoints(model_dir, steps, model_overrides)
     model, stats, config, path = load_run(

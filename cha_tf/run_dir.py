@@ -26,7 +26,7 @@ from data_utils.files import atomic_write, remove_stale_temporaries
 
 __all__ = ["RunDirectoryError", "RunLock", "LOCK_FILE", "STATE_FILE", "UNREADABLE_DIR",
            "checkpoint_files", "repair_checkpoint_state", "remove_leftovers",
-           "set_aside_unreadable", "acquire", "latest_checkpoint"]
+           "set_aside_unreadable", "acquire", "latest_checkpoint", "discard_if_unused"]
 
 LOCK_FILE = ".lock"
 STATE_FILE = "checkpoint"  # tf.train.CheckpointManager's state file
@@ -222,3 +222,20 @@ def latest_checkpoint(ckpt_dir):
     latest", so a missing or damaged state file does not hide a run's weights."""
     found = checkpoint_files(ckpt_dir)
     return found[max(found)] if found else None
+
+
+def discard_if_unused(folder):
+    """Remove ``folder`` if it holds nothing but this process's lock file: what a
+    refused start (bad data, another architecture, ...) would otherwise leave
+    behind in a directory it created. Returns whether it was removed."""
+    try:
+        if sorted(os.listdir(folder)) != [LOCK_FILE]:
+            return False
+    except OSError:
+        return False
+    for key in [k for k, lock in _held.items() if os.path.dirname(lock.path) == folder
+                or os.path.realpath(os.path.dirname(lock.path)) == os.path.realpath(folder)]:
+        _held.pop(key).release()
+    os.remove(os.path.join(folder, LOCK_FILE))
+    os.rmdir(folder)
+    return True

@@ -430,7 +430,7 @@ def test_evaluated_steps_stay_loadable_beyond_the_recent_checkpoints(tmp_path):
                                atol=1e-6)
     assert not np.allclose(mean["average"]["mean"], history[6]["average"]["mean"], atol=1e-4)
     with pytest.raises(ValueError, match="is a pretrained folder"):
-        run_config.named_steps(folder, "2-6")
+        loading.named_steps(folder, "2-6")
     bad = run_script(["eval.py", f"--model_dir={d}", "--checkpoint=5-5"], check=False)
     assert bad.returncode != 0 and "holds no evaluated step" in bad.stderr
     assert "evaluated steps with kept weights: [2, 4, 6, 8]" in bad.stderr
