@@ -207,12 +207,10 @@ _held = {}
 def acquire(folder, what=None):
     """The ``RunLock`` of ``folder``: this process's own if it holds it already
     (a ``Trainer`` made after ``train.py`` locked the directory), else a new one."""
-    key = os.path.realpath(folder) if os.path.exists(folder) else os.path.abspath(folder)
+    key = os.path.realpath(folder)
     lock = _held.get(key)
     if lock is None or lock._fd is None:  # pylint: disable=protected-access
         lock = _held[key] = RunLock(folder, what)
-        key = os.path.realpath(folder)
-        _held[key] = lock
     return lock
 
 
@@ -233,9 +231,9 @@ def discard_if_unused(folder):
             return False
     except OSError:
         return False
-    for key in [k for k, lock in _held.items() if os.path.dirname(lock.path) == folder
-                or os.path.realpath(os.path.dirname(lock.path)) == os.path.realpath(folder)]:
-        _held.pop(key).release()
+    lock = _held.pop(os.path.realpath(folder), None)
+    if lock is not None:
+        lock.release()
     os.remove(os.path.join(folder, LOCK_FILE))
     os.rmdir(folder)
     return True
