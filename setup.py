@@ -36,7 +36,7 @@ setup(
         "cpu": ["tensorflow-cpu" + TF_BOUNDS],
         "gpu": ["tensorflow[and-cuda]" + TF_BOUNDS],
         "tf": ["tensorflow" + TF_BOUNDS],
-        "test": ["pytest>=7,<10", "scipy>=1.10,<2"],
+        "test": ["pytest>=7,<10", "pytest-xdist>=3.5,<4", "scipy>=1.10,<2"],
     },
     license="MIT",
 )
