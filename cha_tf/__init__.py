@@ -18,6 +18,8 @@ _LAZY = {
     "DLoss": "cha_tf.losses",
     "d_loss": "cha_tf.losses",
     "load_preset": "cha_tf.preset",
+    "predict": "cha_tf.predict",
+    "Forecast": "cha_tf.predict",
 }
 
 

@@ -47,26 +47,30 @@ def _setup(ax, center, radius=800):
 
 
 def plot_strip(path, observed_raw, true_raw, pred_raw, skeleton, title="", every=3):
-    """A PNG strip: last observed frames, then ground truth (top) and prediction (bottom)."""
-    true_pos = forward_kinematics(true_raw, skeleton)
+    """A PNG strip: last observed frames, then ground truth (top) and prediction
+    (bottom); ``true_raw=None`` (a forecast past the end of a clip) draws the
+    prediction row alone."""
     pred_pos = forward_kinematics(pred_raw, skeleton)
+    rows = [("prediction", pred_pos, ("#9b59b6", "#2ecc71"))]
+    if true_raw is not None and len(true_raw):
+        rows.insert(0, ("ground truth", forward_kinematics(true_raw, skeleton),
+                        ("#1f77b4", "#d62728")))
     obs_pos = forward_kinematics(observed_raw[-4:], skeleton)
-    frames = list(range(0, true_pos.shape[0], every))
+    frames = list(range(0, pred_pos.shape[0], every))
     cols = len(obs_pos) + len(frames)
-    fig = plt.figure(figsize=(2.0 * cols, 5.6))
+    fig = plt.figure(figsize=(2.0 * cols, 2.8 * len(rows)))
     center = obs_pos[-1, 0]
-    for row, (label, seq, colors) in enumerate(
-            [("ground truth", true_pos, ("#1f77b4", "#d62728")),
-             ("prediction", pred_pos, ("#9b59b6", "#2ecc71"))]):
+    for row, (label, seq, colors) in enumerate(rows):
         for c in range(cols):
-            ax = fig.add_subplot(2, cols, row * cols + c + 1, projection="3d")
+            ax = fig.add_subplot(len(rows), cols, row * cols + c + 1, projection="3d")
             if c < len(obs_pos):
                 _draw(ax, skeleton, obs_pos[c], "#7f7f7f", "#bfbfbf")
                 ax.set_title(f"obs {c - len(obs_pos) + 1}", fontsize=7)
-            else:
+            elif frames[c - len(obs_pos)] < len(seq):
                 k = frames[c - len(obs_pos)]
                 _draw(ax, skeleton, seq[k], *colors)
-                ax.set_title(f"{'truth' if row == 0 else 'pred'} +{(k + 1) * 40} ms", fontsize=7)
+                ax.set_title(f"{'truth' if label == 'ground truth' else 'pred'} +{(k + 1) * 40} ms",
+                             fontsize=7)
             _setup(ax, center)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
@@ -76,12 +80,16 @@ def plot_strip(path, observed_raw, true_raw, pred_raw, skeleton, title="", every
 
 
 def plot_gif(path, observed_raw, true_raw, pred_raw, skeleton, title="", fps=12):
-    """An animated GIF: observed frames, then ground truth beside the prediction."""
+    """An animated GIF: observed frames, then ground truth beside the prediction
+    (the prediction alone where ``true_raw`` is None)."""
     obs = forward_kinematics(observed_raw, skeleton)
-    true_pos = forward_kinematics(true_raw, skeleton)
     pred_pos = forward_kinematics(pred_raw, skeleton)
-    fig = plt.figure(figsize=(6, 3.2))
-    axes = [fig.add_subplot(1, 2, i + 1, projection="3d") for i in range(2)]
+    panels = [("prediction", pred_pos, ("#9b59b6", "#2ecc71"))]
+    if true_raw is not None and len(true_raw):
+        panels.insert(0, ("ground truth", forward_kinematics(true_raw, skeleton),
+                          ("#1f77b4", "#d62728")))
+    fig = plt.figure(figsize=(3 * len(panels), 3.2))
+    axes = [fig.add_subplot(1, len(panels), i + 1, projection="3d") for i in range(len(panels))]
     center = obs[-1, 0]
     n_obs = obs.shape[0]
 
@@ -94,17 +102,17 @@ def plot_gif(path, observed_raw, true_raw, pred_raw, skeleton, title="", fps=12)
             label = f"observed frame {i + 1}/{n_obs}"
         else:
             k = i - n_obs
-            _draw(axes[0], skeleton, true_pos[k], "#1f77b4", "#d62728")
-            _draw(axes[1], skeleton, pred_pos[k], "#9b59b6", "#2ecc71")
+            for ax, (_, seq, colors) in zip(axes, panels):
+                if k < len(seq):
+                    _draw(ax, skeleton, seq[k], *colors)
             label = f"+{(k + 1) * 40} ms"
-        axes[0].set_title("ground truth", fontsize=8)
-        axes[1].set_title("prediction", fontsize=8)
-        for ax in axes:
+        for ax, (name, _, _) in zip(axes, panels):
+            ax.set_title(name, fontsize=8)
             _setup(ax, center)
         fig.suptitle(f"{title}  {label}", fontsize=8)
         return []
 
-    anim = animation.FuncAnimation(fig, update, frames=n_obs + true_pos.shape[0])
+    anim = animation.FuncAnimation(fig, update, frames=n_obs + pred_pos.shape[0])
     anim.save(path, writer=animation.PillowWriter(fps=fps))
     plt.close(fig)
     return path
