@@ -36,7 +36,8 @@ setup(
         "cpu": ["tensorflow-cpu" + TF_BOUNDS],
         "gpu": ["tensorflow[and-cuda]" + TF_BOUNDS],
         "tf": ["tensorflow" + TF_BOUNDS],
-        "test": ["pytest>=7,<10", "pytest-xdist>=3.5,<4", "scipy>=1.10,<2"],
+        "bvh": ["bvhio>=1.5,<2"],  # BVH files: cha_tf.predict, data_utils.convert
+        "test": ["pytest>=7,<10", "pytest-xdist>=3.5,<4", "scipy>=1.10,<2", "bvhio>=1.5,<2"],
     },
     license="MIT",
 )

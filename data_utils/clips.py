@@ -147,7 +147,7 @@ def resample(frames, fps, target_fps=MODEL_FPS):
     hi = np.minimum(lo + 1, len(frames) - 1)
     t = times - lo
     J = (frames.shape[1] - 3) // 3
-    rot = expmap_to_rotmat(frames[:, 3:].reshape(-1, J, 3))
+    rot = expmap_to_rotmat(frames[:, 3:].reshape(-1, J, 3), exact=True)
     mid = slerp_rotmats(rot[lo], rot[hi], np.broadcast_to(t[:, None], (len(t), J)))
     root = frames[lo, :3] * (1 - t[:, None]) + frames[hi, :3] * t[:, None]
     return np.concatenate([root, rotmat_to_expmap(mid).reshape(len(t), -1)], axis=1)
@@ -168,6 +168,6 @@ def write_clip(path, frames, skeleton, fps=MODEL_FPS, observed=None, order=bvh.D
         atomic_write(path, buf.getvalue())
         return path
     text = io.StringIO()
-    np.savetxt(text, frames, delimiter=",", fmt="%.10g")
+    np.savetxt(text, frames, delimiter=",", fmt="%.12g")
     atomic_write(path, text.getvalue())
     return path

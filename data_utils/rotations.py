@@ -166,4 +166,4 @@ def slerp_rotmats(R0, R1, t):
     ``R1`` along the shortest arc (spherical linear interpolation)."""
     R0, R1 = np.asarray(R0, np.float64), np.asarray(R1, np.float64)
     delta = rotmat_to_expmap(np.swapaxes(R0, -1, -2) @ R1)  # R0^T R1, angle <= pi
-    return R0 @ expmap_to_rotmat(delta * np.asarray(t, np.float64)[..., None])
+    return R0 @ expmap_to_rotmat(delta * np.asarray(t, np.float64)[..., None], exact=True)

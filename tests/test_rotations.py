@@ -50,3 +50,42 @@ def test_vectorised_shapes_and_expmap_round_trip():
     r = np.random.RandomState(2).uniform(-1, 1, size=(3, 7, 3))
     assert expmap_to_euler(r).shape == (3, 7, 3)
     np.testing.assert_allclose(rotmat_to_expmap(expmap_to_rotmat(r)), r, atol=1e-6)
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_every_bvh_euler_order_matches_scipy_and_round_trips(order):
+    from data_utils.rotations import euler_to_rotmat, rotmat_to_euler_order
+    rng = np.random.RandomState(3)
+    angles = np.stack([rng.uniform(-3.1, 3.1, 400), rng.uniform(-1.5, 1.5, 400),
+                       rng.uniform(-3.1, 3.1, 400)], -1)
+    R = euler_to_rotmat(angles, order)
+    # Intrinsic rotations in the order listed, as BVH CHANNELS mean (scipy: upper case).
+    np.testing.assert_allclose(R, Rotation.from_euler(order, angles).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(rotmat_to_euler_order(R, order), angles, atol=1e-10)
+    # Gimbal lock (middle angle +-90 degrees): the matrix, not the angles, comes back.
+    locked = angles.copy()
+    locked[:, 1] = np.where(rng.uniform(size=400) < 0.5, np.pi / 2, -np.pi / 2)
+    R = euler_to_rotmat(locked, order)
+    np.testing.assert_allclose(euler_to_rotmat(rotmat_to_euler_order(R, order), order), R,
+                               atol=1e-10)
+    with pytest.raises(ValueError, match="unknown Euler order 'XXY'"):
+        euler_to_rotmat(angles, "XXY")
+
+
+def test_rotmat_to_expmap_is_accurate_near_pi():
+    rng = np.random.RandomState(4)
+    axis = rng.normal(size=(1000, 3))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    for angle in (1e-7, 0.5, 3.0, 3.1413, np.pi - 1e-6):
+        r = axis * angle
+        np.testing.assert_allclose(rotmat_to_expmap(expmap_to_rotmat(r, exact=True)), r,
+                                   atol=1e-9 if angle < 3.1414 else 1e-6)
+
+
+def test_slerp_follows_a_constant_angular_velocity():
+    from data_utils.rotations import slerp_rotmats
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    R0 = expmap_to_rotmat(axis * 0.2, exact=True)
+    R1 = expmap_to_rotmat(axis * 1.4, exact=True)
+    np.testing.assert_allclose(slerp_rotmats(R0, R1, 0.25), expmap_to_rotmat(axis * 0.5, exact=True),
+                               atol=1e-12)
