@@ -12,19 +12,19 @@ The dataset and statistics of a trained model come from its run directory
 """
 
 import json
-import os
 import sys
 
 from absl import app, flags
 
 from cha_tf import cli
 from cha_tf.choices import PRECISIONS
+from data_utils.datasets import DATASETS
 from data_utils.windows import PROTOCOLS
 from cha_tf.checkpoint_spec import define_checkpoint_flag
 
 cli.define_verbose()
 
-_DATASET = flags.DEFINE_enum("dataset", None, ["h36m", "cmu", "synthetic"],
+_DATASET = flags.DEFINE_enum("dataset", None, list(DATASETS),
                              "Dataset (default: the trained model's own).")
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder.")
 _PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", list(PROTOCOLS),
@@ -75,7 +75,8 @@ def _plot_windows():
     return windows
 
 
-def main(argv):
+def _check_flags(argv):
+    """Contradictory flags fail before anything loads."""
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     sources = [n for n, v in (("--baseline", _BASELINE.value), ("--model_dir", _MODEL_DIR.value),
@@ -90,106 +91,66 @@ def main(argv):
                              "built in: export it with --precision)")
     if _BASELINE.value and not _DATASET.value:
         raise app.UsageError("--baseline needs --dataset")
-    windows = _plot_windows() if _PLOT_DIR.value else []
+    return _plot_windows() if _PLOT_DIR.value else []
 
+
+def _source():
+    """The ``cha_tf.scoring.ScoringSource`` the flags name."""
+    from cha_tf import scoring
+    if not (_MODEL_DIR.value or _SAVED_MODEL.value):
+        return scoring.zero_velocity()
+    from cha_tf.runtime import set_threads
+    set_threads(workload="inference")  # before any TensorFlow work
+    if _SAVED_MODEL.value:
+        return scoring.from_saved_model(_SAVED_MODEL.value)
+    source = scoring.from_run(_MODEL_DIR.value, _CHECKPOINT.value, _PRECISION.value)
+    print(f"loaded {source.loaded} ({source.trained_on}, {source.num_dims} dims)", flush=True)
+    return source
+
+
+def _dataset(source, dataset_name):
     import data_utils
-    from data_utils import report
-    from data_utils.files import atomic_write
-
-    stats, predictor, model_name, dataset_name = None, None, None, _DATASET.value
-    averaged_steps = []  # --checkpoint=A,B,... or A-B: the steps whose weights are averaged
-    if _MODEL_DIR.value or _SAVED_MODEL.value:
-        from cha_tf.runtime import set_threads
-        set_threads(workload="inference")  # before any TensorFlow work
-    if _MODEL_DIR.value:
-        from cha_tf import run_config
-        from cha_tf.loading import load_checkpoints
-        from cha_tf.predictors import keras_predictor
-        try:
-            overrides = {"precision": _PRECISION.value} if _PRECISION.value else None
-            model, stats_dict, config, paths = load_checkpoints(
-                _MODEL_DIR.value, _CHECKPOINT.value, model_overrides=overrides)
-        except (FileNotFoundError, ValueError) as e:
-            raise app.UsageError(f"--model_dir={_MODEL_DIR.value}: {e}") from None
-        trained_on = config["flags"]["dataset"]
-        stats = data_utils.NormStats.from_dict(stats_dict)
-        predictor = keras_predictor(model)
-        path = run_config.last_checkpoint(paths)  # the last, if averaged
-        source, dtype = os.path.basename(path), None
-        if len(paths) > 1:  # the steps themselves go into the JSON
-            averaged_steps = [run_config.checkpoint_step(p) for p in paths]
-            source = (f"mean of {len(paths)} checkpoints, steps {min(averaged_steps)} to "
-                      f"{max(averaged_steps)}")
-        if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
-            origin_record = config["pretrained"].get("source") or {}
-            origin = origin_record.get("checkpoint") or "weights"
-            source, dtype = os.path.basename(origin), config["pretrained"]["dtype"]
-            averaged = origin_record.get("averaged_checkpoints")
-            if averaged:  # python -m cha_tf.pretrained --checkpoint=A,B,...
-                source = f"mean of {len(averaged)} checkpoints up to {source}"
-        total = run_config.total_iterations(config, path)
-        if total is not None and run_config.iterations_before(config):  # a warm start's weights
-            source += f" = {total} it."
-        if dtype:
-            source += f", {dtype}"
-        if model.precision != "float32":
-            source += f", {model.precision} compute"
-        model_name = f"CHA ({os.path.basename(os.path.normpath(_MODEL_DIR.value))}, {source})"
-        print(f"loaded {path} ({trained_on}, {model.num_dims} dims)", flush=True)
-    elif _SAVED_MODEL.value:
-        from cha_tf.export import read_metadata
-        from cha_tf.predictors import saved_model_predictor
-        meta = read_metadata(_SAVED_MODEL.value)
-        trained_on = meta["dataset"]
-        stats = data_utils.NormStats.from_dict(meta["stats"])
-        predictor = saved_model_predictor(_SAVED_MODEL.value)
-        model_name = f"CHA (SavedModel {_SAVED_MODEL.value})"
-    else:
-        predictor = data_utils.zero_velocity_predictor
-        model_name = "zero-velocity"
-        trained_on = None
-    if trained_on:
-        if dataset_name and data_utils.dataset_family(dataset_name) != data_utils.dataset_family(trained_on):
-            raise app.UsageError(
-                f"the model was trained on {trained_on}; --dataset={dataset_name} does not match")
-        if dataset_name and dataset_name != trained_on and not _ALLOW_OTHER_DATASET.value:
-            raise app.UsageError(
-                f"the model was trained on {trained_on}; --dataset={dataset_name} is another "
-                "dataset (pass --allow_other_dataset to score it there anyway)")
-        dataset_name = dataset_name or trained_on
-    if dataset_name != "synthetic" and not _DATA_DIR.value:
-        raise app.UsageError(f"--data_dir is required for --dataset={dataset_name}")
-
+    from cha_tf import scoring
     try:
         data_utils.parse_actions(_ACTIONS.value, dataset_name)
         if _VALIDATION.value:
             data_utils.parse_validation(_VALIDATION.value, dataset_name)
     except ValueError as e:
         raise app.UsageError(str(e)) from None
-
     dataset = data_utils.load_dataset(dataset_name, _DATA_DIR.value, actions=_ACTIONS.value,
-                                      protocol=_PROTOCOL.value, stats=stats,
-                                      cache_dir=_CACHE_DIR.value, load_train=stats is None,
+                                      protocol=_PROTOCOL.value, stats=source.stats,
+                                      cache_dir=_CACHE_DIR.value, load_train=source.stats is None,
                                       validation=_VALIDATION.value)
-    if _VALIDATION.value:
-        dataset = dataset.validation_split()
-        print(f"scoring the validation split: {dataset.validation_holdout} "
-              f"({len(dataset.validation_names)} files), not the test set", flush=True)
-        if not dataset.test:
-            raise app.UsageError(f"--validation={_VALIDATION.value}: no action has windows "
-                                 f"({dataset.skipped})")
-        if _MODEL_DIR.value:
-            seen, complete = run_config.trained_on(config, dataset.validation_names)
-            if seen or not complete:
-                print(f"warning: {_MODEL_DIR.value}'s weights were trained on "
-                      + (f"{len(seen)} of the held-out files (e.g. {seen[0]})" if seen else
-                         "files that cannot all be read back (a warm start's source is "
-                         "missing), perhaps the held-out ones")
-                      + ": this is not an error on unseen data", file=sys.stderr, flush=True)
-    result, preds = data_utils.evaluate(predictor, dataset, model_name=model_name,
+    if not _VALIDATION.value:
+        return dataset
+    dataset = dataset.validation_split()
+    print(f"scoring the validation split: {dataset.validation_holdout} "
+          f"({len(dataset.validation_names)} files), not the test set", flush=True)
+    if not dataset.test:
+        raise app.UsageError(f"--validation={_VALIDATION.value}: no action has windows "
+                             f"({dataset.skipped})")
+    warning = scoring.holdout_warning(source, _MODEL_DIR.value, dataset)
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
+    return dataset
+
+
+def main(argv):
+    windows = _check_flags(argv)
+    import data_utils
+    from cha_tf import scoring
+    from data_utils import report
+    from data_utils.files import atomic_write
+
+    source = _source()
+    dataset_name = scoring.dataset_to_score(source, _DATASET.value, _ALLOW_OTHER_DATASET.value)
+    if dataset_name != "synthetic" and not _DATA_DIR.value:
+        raise app.UsageError(f"--data_dir is required for --dataset={dataset_name}")
+    dataset = _dataset(source, dataset_name)
+    result, preds = data_utils.evaluate(source.predictor, dataset, model_name=source.name,
                                         return_predictions=True)
-    if averaged_steps:
-        result["averaged_steps"] = averaged_steps
+    if source.averaged_steps:
+        result["averaged_steps"] = source.averaged_steps
     baselines = {}
     if not _BASELINE.value:
         zv = data_utils.evaluate(data_utils.zero_velocity_predictor, dataset,
@@ -197,46 +158,23 @@ def main(argv):
         baselines["zero-velocity"] = zv
         result["baselines"] = {"zero_velocity": {"actions": zv["actions"], "average": zv["average"]}}
     print(report.render_terminal(result, baselines), flush=True)
-    if _OUTPUT_JSON.value:
-        atomic_write(_OUTPUT_JSON.value, json.dumps(result, indent=1))
-        print(f"wrote {_OUTPUT_JSON.value}")
-    if _OUTPUT_MD.value:
-        atomic_write(_OUTPUT_MD.value, report.render_markdown(result, baselines))
-        print(f"wrote {_OUTPUT_MD.value}")
+    for path, text in ((_OUTPUT_JSON.value, lambda: json.dumps(result, indent=1)),
+                       (_OUTPUT_MD.value, lambda: report.render_markdown(result, baselines))):
+        if path:
+            atomic_write(path, text())
+            print(f"wrote {path}")
     if _PLOT_DIR.value:
         from data_utils import plots
-        os.makedirs(_PLOT_DIR.value, exist_ok=True)
-        split = "" if dataset.split == "test" else f"_{dataset.split}"
-        for action in [a.strip() for a in _PLOT_ACTIONS.value.split(",") if a.strip()]:
-            if action not in dataset.test:
-                print(f"warning: cannot plot {action}: not scored "
-                      f"({dataset.skipped.get(action, 'not in this dataset')})", file=sys.stderr)
-                continue
-            tw = dataset.test[action]
-            for w in windows:
-                if not 0 <= w < tw.observed.shape[0]:
-                    raise app.UsageError(f"--plot_windows: {action} has windows 0..{tw.observed.shape[0] - 1}")
-                stem = os.path.join(_PLOT_DIR.value, f"{dataset_name}{split}_{action}_w{w}")
-                title = f"{model_name}: {action}, window {w}"
-                plots.plot_strip(stem + ".png", tw.observed_raw[w], tw.future_raw[w],
-                                 preds[action][w], dataset.skeleton, title)
-                plots.plot_gif(stem + ".gif", tw.observed_raw[w], tw.future_raw[w],
-                               preds[action][w], dataset.skeleton, title)
-                print(f"wrote {stem}.png and {stem}.gif")
-        curves = {model_name: (result["horizons_ms"], result["average"].get("mean", []))}
-        for b, r in baselines.items():
-            curves[b] = (r["horizons_ms"], r["average"].get("mean", []))
-        if not split:  # the paper's rows are test-set errors
-            for model, (values, srcs) in report.published_rows(
-                    dataset_name, "average", result["horizons_ms"]).items():
-                curves[f"{model} (paper, all actions)"] = (result["horizons_ms"], values)
-        path = os.path.join(_PLOT_DIR.value,
-                            f"{dataset_name}{split}_error_vs_horizon_{_PROTOCOL.value}.png")
-        title = f"{dataset_name}, protocol {_PROTOCOL.value}, average over scored actions"
-        if split:
-            title += f", {dataset.split} ({dataset.validation_holdout} held out)"
-        plots.plot_error_curves(path, curves, title)
-        print(f"wrote {path}")
+        actions = [a.strip() for a in _PLOT_ACTIONS.value.split(",") if a.strip()]
+        try:
+            written, warnings = plots.plot_scored(_PLOT_DIR.value, dataset, result, preds,
+                                                  baselines, actions, windows, _PROTOCOL.value)
+        except ValueError as e:
+            raise app.UsageError(str(e)) from None
+        for warning in warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        for path in written:
+            print(f"wrote {path}")
     return 0
 
 

@@ -33,9 +33,10 @@ def define_verbose():
 def expected_errors():
     """The exception types a user's input causes (their message says what to fix)."""
     from cha_tf.checkpoint_spec import CheckpointError
+    from cha_tf.config import ConfigError
     from cha_tf.run_dir import RunDirectoryError
     from data_utils.io import DataError
-    return (app.UsageError, DataError, RunDirectoryError, CheckpointError)
+    return (app.UsageError, ConfigError, DataError, RunDirectoryError, CheckpointError)
 
 
 def _parse_flags(argv):

@@ -13,7 +13,7 @@ import os
 
 import numpy as np
 
-from cha_tf import preset, run_config
+from cha_tf import preset, run_config, run_dir
 from cha_tf.checkpoint_spec import CheckpointError, range_part
 from cha_tf.run_config import (available_steps, checkpoint_path, checkpoint_step,
                                read_run_config, read_stats, resolve_checkpoint_spec)
@@ -80,8 +80,7 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
     if steps:
         checkpoint = steps[0]  # "N", or a range A-B that holds one evaluated step
     if checkpoint is None:
-        from cha_tf.run_dir import latest_checkpoint
-        path = latest_checkpoint(ckpt_dir)
+        path = run_dir.latest_checkpoint(ckpt_dir)
         if path is None:
             raise FileNotFoundError(f"no checkpoint in {ckpt_dir}")
     elif str(checkpoint).isdigit():
@@ -99,9 +98,7 @@ def _readable(model, path):
         tf.train.Checkpoint(model=model).restore(path).expect_partial() \
             .assert_existing_objects_matched()
         return None
-    # A truncated data file raises IndexError ("Read less bytes than
-    # requested") from TF's checkpoint reader, not an OpError.
-    except (tf.errors.OpError, AssertionError, ValueError, IndexError) as e:
+    except run_dir.unreadable_checkpoint_errors() as e:
         return e
 
 

@@ -204,6 +204,14 @@ def set_aside_unreadable(prefix, log=print):
 _held = {}
 
 
+def unreadable_checkpoint_errors():
+    """What restoring a damaged checkpoint raises: TensorFlow's errors, a failed
+    match, and the ``IndexError`` ("Read less bytes than requested") a truncated
+    data file gives from TF's checkpoint reader, which is not an ``OpError``."""
+    import tensorflow as tf
+    return (tf.errors.OpError, AssertionError, ValueError, IndexError)
+
+
 def acquire(folder, what=None):
     """The ``RunLock`` of ``folder``: this process's own if it holds it already
     (a ``Trainer`` made after ``train.py`` locked the directory), else a new one."""

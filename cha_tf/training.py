@@ -79,14 +79,30 @@ def restore_latest(checkpoint, manager, log=print, optional=("seed_states",),
                 if missing:
                     log(f"note: {path} predates saving {', '.join(missing)}; continuing without")
             return path
-        # A truncated data file raises IndexError ("Read less bytes than
-        # requested") from TF's checkpoint reader, not an OpError.
-        except (tf.errors.OpError, AssertionError, ValueError, IndexError) as e:
+        except run_dir.unreadable_checkpoint_errors() as e:
             log(f"warning: checkpoint {path} is unreadable ({type(e).__name__}: "
                 f"{(str(e).splitlines() or [''])[0][:200]}); trying the previous one")
             if on_unreadable is not None:
                 on_unreadable(path)
     return None
+
+
+class _Throughput:
+    """Samples per second of a run's steps, timed from its third step (the first
+    two trace the step function)."""
+
+    def __init__(self, start, batch_size):
+        self.start, self.batch_size = start, batch_size
+        self.timed_from, self.timed_t = None, None
+
+    def tick(self, done):
+        if self.timed_from is None and done - self.start >= 2:
+            self.timed_from, self.timed_t = done, time.time()
+
+    def rate(self, done):
+        if self.timed_from is None or done <= self.timed_from:
+            return None
+        return (done - self.timed_from) * self.batch_size / (time.time() - self.timed_t)
 
 
 class Trainer:
@@ -387,63 +403,9 @@ class Trainer:
         # Installed before the catch-up evaluation, so that a SIGTERM during it
         # also ends with the clean message (after the evaluation is recorded).
         previous = self._install_signals()
-        status, t0 = "complete", time.time()
-        timed_from, timed_t = None, None
-        evaluated = None  # the last step evaluated by this call
+        t0, clock = time.time(), _Throughput(start, self.batch_size)
         try:
-            if catch_up:
-                self.log(f"step {start} is due an evaluation that {HISTORY_FILE} lacks (the last "
-                         f"start ended after its checkpoint, before its evaluation); "
-                         f"evaluating it now")
-                self.evaluate(start, writer)
-                evaluated = start
-                if self._stop_signal:
-                    status = "interrupted"
-            metrics_path = os.path.join(self.model_dir, "metrics.jsonl")
-            end = self.iterations if status == "complete" else start
-            iterator = iter(self._dataset_fn(start)) if end > start else None
-            for step in range(start, end):
-                data_loss, reg = self._train_step(iterator)
-                loss = float(data_loss.numpy())
-                reg = float(reg.numpy())
-                if not math.isfinite(loss) or not math.isfinite(reg):
-                    last = self.manager.latest_checkpoint
-                    raise TrainingDiverged(
-                        f"loss became non-finite at step {step + 1} (D-loss {loss}, L2 term "
-                        f"{reg}); stopping without saving. Last good checkpoint: "
-                        f"{last or 'none'}. Try a lower --lr.")
-                self.step.assign(step + 1)
-                done = step + 1
-                if timed_from is None and done - start >= 2:  # skip tracing
-                    timed_from, timed_t = done, time.time()
-                if done % self.log_every == 0 or done == self.iterations:
-                    now = time.time()
-                    rate = None
-                    if timed_from is not None and done > timed_from:
-                        rate = (done - timed_from) * self.batch_size / (now - timed_t)
-                    left = ((self.iterations - done) * self.batch_size / rate) if rate else None
-                    lr = self.current_learning_rate()
-                    self.log(f"step {done}/{self.iterations}  loss {loss:.4f}  l2 {reg:.4f}  "
-                             f"lr {lr:.3g}  "
-                             + (f"{rate:.1f} samples/s  ETA {_fmt(left)}" if rate else "warming up"))
-                    if self.is_chief:
-                        append_jsonl(metrics_path, {"step": done, "loss": loss, "l2": reg,
-                                                    "lr": lr, "samples_per_s": rate,
-                                                    "time": now})
-                        with writer.as_default(step=done):
-                            tf.summary.scalar("train/d_loss", loss)
-                            tf.summary.scalar("train/l2", reg)
-                            tf.summary.scalar("train/learning_rate", lr)
-                            if rate:
-                                tf.summary.scalar("train/samples_per_second", rate)
-                if self.checkpoint_every and done % self.checkpoint_every == 0:
-                    self.save()
-                if self.eval_every and done % self.eval_every == 0:
-                    self.evaluate(done, writer)
-                    evaluated = done
-                if self._stop_signal:
-                    status = "interrupted"
-                    break
+            status, evaluated = self._train_steps(start, catch_up, writer, clock)
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -459,11 +421,64 @@ class Trainer:
             self.evaluate(step, writer)
         if writer is not None:
             writer.flush()
-        rate = None
-        if timed_from is not None and step > timed_from:
-            rate = (step - timed_from) * self.batch_size / (time.time() - timed_t)
-        return {"status": status, "step": step, "seconds": elapsed, "samples_per_second": rate,
+        return {"status": status, "step": step, "seconds": elapsed,
+                "samples_per_second": clock.rate(step),
                 "checkpoint": self.manager.latest_checkpoint}
+
+    def _train_steps(self, start, catch_up, writer, clock):
+        """The steps from ``start`` (after the evaluation a resumed ``start`` lacks);
+        ``(status, the last step evaluated)``."""
+        status, evaluated = "complete", None
+        if catch_up:
+            self.log(f"step {start} is due an evaluation that {HISTORY_FILE} lacks (the last "
+                     f"start ended after its checkpoint, before its evaluation); "
+                     f"evaluating it now")
+            self.evaluate(start, writer)
+            evaluated = start
+            if self._stop_signal:
+                status = "interrupted"
+        end = self.iterations if status == "complete" else start
+        iterator = iter(self._dataset_fn(start)) if end > start else None
+        for step in range(start, end):
+            data_loss, reg = self._train_step(iterator)
+            loss, reg = float(data_loss.numpy()), float(reg.numpy())
+            if not math.isfinite(loss) or not math.isfinite(reg):
+                raise TrainingDiverged(
+                    f"loss became non-finite at step {step + 1} (D-loss {loss}, L2 term "
+                    f"{reg}); stopping without saving. Last good checkpoint: "
+                    f"{self.manager.latest_checkpoint or 'none'}. Try a lower --lr.")
+            self.step.assign(step + 1)
+            done = step + 1
+            clock.tick(done)
+            if done % self.log_every == 0 or done == self.iterations:
+                self._log_progress(done, loss, reg, clock.rate(done), writer)
+            if self.checkpoint_every and done % self.checkpoint_every == 0:
+                self.save()
+            if self.eval_every and done % self.eval_every == 0:
+                self.evaluate(done, writer)
+                evaluated = done
+            if self._stop_signal:
+                return "interrupted", evaluated
+        return status, evaluated
+
+    def _log_progress(self, done, loss, reg, rate, writer):
+        """The progress line of step ``done``, and (chief) its ``metrics.jsonl`` record
+        and TensorBoard scalars."""
+        left = ((self.iterations - done) * self.batch_size / rate) if rate else None
+        lr = self.current_learning_rate()
+        self.log(f"step {done}/{self.iterations}  loss {loss:.4f}  l2 {reg:.4f}  lr {lr:.3g}  "
+                 + (f"{rate:.1f} samples/s  ETA {_fmt(left)}" if rate else "warming up"))
+        if not self.is_chief:
+            return
+        append_jsonl(os.path.join(self.model_dir, "metrics.jsonl"),
+                     {"step": done, "loss": loss, "l2": reg, "lr": lr, "samples_per_s": rate,
+                      "time": time.time()})
+        with writer.as_default(step=done):
+            tf.summary.scalar("train/d_loss", loss)
+            tf.summary.scalar("train/l2", reg)
+            tf.summary.scalar("train/learning_rate", lr)
+            if rate:
+                tf.summary.scalar("train/samples_per_second", rate)
 
 
 def _fmt(seconds):

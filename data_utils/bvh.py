@@ -219,8 +219,7 @@ def read_bvh(path, skeleton=None):
         notes.append(f"the header says {container.FrameCount} frames; {len(rows)} are there")
     if not container.FrameTime > 0:
         raise ValueError(f"{path}: Frame Time {container.FrameTime} is not a positive number")
-    T, J = len(rows), skeleton.num_joints
-    frames = np.zeros((T, skeleton.num_dims))
+    frames = np.zeros((len(rows), skeleton.num_dims))
     column = 0
     for j, _ in flat:
         values = rows[:, column:column + len(j.Channels)]

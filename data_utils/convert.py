@@ -16,15 +16,6 @@ from absl import app, flags
 from data_utils import bvh, clips
 from data_utils.rotations import EULER_ORDERS
 
-_INPUT_FPS = flags.DEFINE_float("input_fps", None, "Frame rate of INPUT (default: a BVH's "
-                                "Frame Time, 50 Hz for the datasets' text files).")
-_OUTPUT_FPS = flags.DEFINE_float("output_fps", None, "Resample to this rate (default: keep "
-                                 "INPUT's rate).")
-_ORDER = flags.DEFINE_enum("order", bvh.DEFAULT_ORDER, list(EULER_ORDERS),
-                           "Rotation channel order of a BVH OUTPUT.")
-_SKELETON = flags.DEFINE_enum("skeleton", None, ["h36m", "cmu"], "The skeleton INPUT must have "
-                              "(default: found from its column count or joint names).")
-
 
 def convert(source, target, input_fps=None, output_fps=None, order=bvh.DEFAULT_ORDER,
             skeleton=None):
@@ -38,15 +29,18 @@ def convert(source, target, input_fps=None, output_fps=None, order=bvh.DEFAULT_O
 
 
 def main(argv):
+    FLAGS = flags.FLAGS
     if len(argv) != 3:
-        raise app.UsageError("usage: python -m data_utils.convert INPUT OUTPUT [--input_fps=HZ] "
-                             "[--output_fps=HZ] [--order=ZXY]")
-    for flag in (_INPUT_FPS, _OUTPUT_FPS):
-        if flag.value is not None and not flag.value > 0:
-            raise app.UsageError(f"--{flag.name}={flag.value} must be > 0")
+        print("error: usage: python -m data_utils.convert INPUT OUTPUT [--input_fps=HZ] "
+              "[--output_fps=HZ] [--order=ZXY] [--skeleton=h36m|cmu]", file=sys.stderr)
+        return 2
+    for name in ("input_fps", "output_fps"):
+        if FLAGS[name].value is not None and not FLAGS[name].value > 0:
+            print(f"error: --{name}={FLAGS[name].value} must be > 0", file=sys.stderr)
+            return 2
     try:
-        clip = convert(argv[1], argv[2], _INPUT_FPS.value, _OUTPUT_FPS.value, _ORDER.value,
-                       _SKELETON.value)
+        clip = convert(argv[1], argv[2], FLAGS.input_fps, FLAGS.output_fps, FLAGS.order,
+                       FLAGS.skeleton)
     except (clips.DataError, FileNotFoundError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -57,5 +51,20 @@ def main(argv):
     return 0
 
 
+def _parse_flags(argv):
+    try:
+        return flags.FLAGS(argv)
+    except flags.Error as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
 if __name__ == "__main__":
-    sys.exit(app.run(main))
+    flags.DEFINE_float("input_fps", None, "Frame rate of INPUT (default: a BVH's Frame Time, 50 "
+                       "Hz for the datasets' text files).")
+    flags.DEFINE_float("output_fps", None, "Resample to this rate (default: keep INPUT's rate).")
+    flags.DEFINE_enum("order", bvh.DEFAULT_ORDER, list(EULER_ORDERS),
+                      "Rotation channel order of a BVH OUTPUT.")
+    flags.DEFINE_enum("skeleton", None, ["h36m", "cmu"], "The skeleton INPUT must have (default: "
+                      "found from its column count or joint names).")
+    app.run(main, flags_parser=_parse_flags)

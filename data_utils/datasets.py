@@ -197,14 +197,8 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
       ValueError: unknown dataset, action or protocol, or statistics that do
         not fit the data.
     """
-    if name not in DATASETS:
-        raise ValueError(f"unknown dataset {name!r}; expected one of {', '.join(DATASETS)}")
-    num_windows(protocol)  # validate early
-    if train_phases not in TRAIN_PHASES:
-        raise ValueError(f"train_phases={train_phases!r}: expected one of "
-                         f"{', '.join(map(str, TRAIN_PHASES))}")
+    _check_arguments(name, protocol, validation_protocol, train_phases)
     validation_protocol = validation_protocol or protocol
-    num_windows(validation_protocol)
     actions = parse_actions(actions, name) if isinstance(actions, (str, type(None))) else tuple(actions)
     holdout = parse_validation(validation, name)
     files = layout(name)
@@ -231,14 +225,8 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
                         f"found (looked for e.g. {files.TOP}/{validation_paths[0][1]})")
     stats = _statistics(stats, train_raw, name, skeleton.num_dims)
 
-    test, skipped = {}, {}
-    validation_windows, validation_skipped = {}, {}
-    for a in actions:
-        _keep(a, files.test_windows(test_raw, a, files.TOP, protocol, stats), test, skipped)
-        if holdout is not None:
-            _keep(a, files.validation_windows(validation_raw, a, holdout, files.TOP,
-                                              validation_protocol, stats),
-                  validation_windows, validation_skipped)
+    test, skipped, validation_windows, validation_skipped = _draw_windows(
+        files, actions, test_raw, validation_raw, holdout, protocol, validation_protocol, stats)
     return MotionDataset(
         name=name, protocol=protocol, skeleton=skeleton, stats=stats, actions=tuple(actions),
         # Phase p is the 25 Hz subsampling starting at 50 Hz frame p; each
@@ -255,6 +243,32 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
         validation_protocol=validation_protocol if holdout is not None else None,
         train_coverage=_coverage(files, train_paths, train_raw, train_phases),
         train_phases=train_phases)
+
+
+def _check_arguments(name, protocol, validation_protocol, train_phases):
+    """Unknown names fail before any file is read."""
+    if name not in DATASETS:
+        raise ValueError(f"unknown dataset {name!r}; expected one of {', '.join(DATASETS)}")
+    num_windows(protocol)
+    if train_phases not in TRAIN_PHASES:
+        raise ValueError(f"train_phases={train_phases!r}: expected one of "
+                         f"{', '.join(map(str, TRAIN_PHASES))}")
+    num_windows(validation_protocol or protocol)
+
+
+def _draw_windows(files, actions, test_raw, validation_raw, holdout, protocol,
+                  validation_protocol, stats):
+    """``(test, skipped, validation, validation_skipped)``: each action's windows by
+    the layout's protocol draw, or the reason it has none."""
+    test, skipped = {}, {}
+    validation_windows, validation_skipped = {}, {}
+    for a in actions:
+        _keep(a, files.test_windows(test_raw, a, files.TOP, protocol, stats), test, skipped)
+        if holdout is not None:
+            _keep(a, files.validation_windows(validation_raw, a, holdout, files.TOP,
+                                              validation_protocol, stats),
+                  validation_windows, validation_skipped)
+    return test, skipped, validation_windows, validation_skipped
 
 
 def _statistics(stats, train_raw, name, ncols):

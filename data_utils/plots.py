@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 
 from data_utils.kinematics import forward_kinematics  # noqa: E402
 
-__all__ = ["plot_strip", "plot_gif", "plot_error_curves", "plot_training_curves"]
+__all__ = ["plot_strip", "plot_gif", "plot_error_curves", "plot_training_curves", "plot_scored"]
 
 
 def _bones(skeleton, positions):
@@ -220,3 +220,45 @@ def plot_training_curves(path, runs, horizons_ms=(80, 400, 1000), zero_velocity=
     fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def plot_scored(plot_dir, dataset, result, predictions, baselines, actions, windows, protocol):
+    """What ``eval.py --plot_dir`` draws for a scored ``dataset``: a strip and a GIF of
+    each of ``windows`` of each of ``actions`` (``predictions``: raw ``{action: [n,
+    25, D]}``), and the error-versus-horizon plot of ``result`` beside ``baselines``
+    and, on the test set, the paper's rows. Returns ``(written paths, warnings)``;
+    a window index the action lacks is a ``ValueError``."""
+    import os
+
+    from data_utils import report
+    os.makedirs(plot_dir, exist_ok=True)
+    name = dataset.name
+    split = "" if dataset.split == "test" else f"_{dataset.split}"
+    written, warnings = [], []
+    for action in actions:
+        if action not in dataset.test:
+            warnings.append(f"cannot plot {action}: not scored "
+                            f"({dataset.skipped.get(action, 'not in this dataset')})")
+            continue
+        tw = dataset.test[action]
+        for w in windows:
+            if not 0 <= w < tw.observed.shape[0]:
+                raise ValueError(f"--plot_windows: {action} has windows 0..{tw.observed.shape[0] - 1}")
+            stem = os.path.join(plot_dir, f"{name}{split}_{action}_w{w}")
+            title = f"{result['model']}: {action}, window {w}"
+            args = (tw.observed_raw[w], tw.future_raw[w], predictions[action][w], dataset.skeleton,
+                    title)
+            written += [plot_strip(stem + ".png", *args), plot_gif(stem + ".gif", *args)]
+    curves = {result["model"]: (result["horizons_ms"], result["average"].get("mean", []))}
+    for b, r in baselines.items():
+        curves[b] = (r["horizons_ms"], r["average"].get("mean", []))
+    if not split:  # the paper's rows are test-set errors
+        for model, (values, _) in report.published_rows(name, "average",
+                                                        result["horizons_ms"]).items():
+            curves[f"{model} (paper, all actions)"] = (result["horizons_ms"], values)
+    title = f"{name}, protocol {protocol}, average over scored actions"
+    if split:
+        title += f", {dataset.split} ({dataset.validation_holdout} held out)"
+    written.append(plot_error_curves(
+        os.path.join(plot_dir, f"{name}{split}_error_vs_horizon_{protocol}.png"), curves, title))
+    return written, warnings

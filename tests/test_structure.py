@@ -57,3 +57,17 @@ def test_no_import_circle_among_the_packages_modules():
         if module not in state:
             visit(module, [module])
     assert not cycles, " | ".join(" -> ".join(c) for c in cycles)
+
+
+def test_data_utils_knows_no_keras_or_tensorflow():
+    offenders = {}
+    for name in sorted(os.listdir(os.path.join(ROOT, "data_utils"))):
+        if name.endswith(".py"):
+            tree = ast.parse(open(os.path.join(ROOT, "data_utils", name)).read())
+            for node in ast.walk(tree):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                         [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+                bad = [n for n in names if n.split(".")[0] in ("keras", "tensorflow")]
+                if bad:
+                    offenders.setdefault(name, []).extend(bad)
+    assert not offenders, offenders

@@ -232,28 +232,18 @@ def test_diverging_run_stops_and_keeps_last_good_checkpoint(tmp_path):
     assert step == bad_at - 1
 
 
+# Every range and combination check of the settings is asserted in-process by
+# tests/test_config.py (TrainConfig, the one place they are made); these start
+# train.py itself: absl's parser, the config's error line, and no directory left.
 @pytest.mark.parametrize("flags, message", [
     (["--batch=0"], "--batch=0 must be >= 1"),
-    (["--strategy=multi_worker"], "needs TF_CONFIG"),
     (["--no_such_flag=1"], "no_such_flag"),
     (["--deterministic=maybe"], "deterministic"),
-    (["--num_cpu_devices=2"], "only applies to --strategy=mirrored"),
     (["--dataset=h36m"], "--data_dir is required"),
-    (["--filters=1,2"], "three positive integers"),
-    (["--init_checkpoint=3"], "--init_checkpoint needs --init_from"),
     (["--init_from=/nonexistent/run"], "no config.json"),
-    (["--inter_op_threads=-3"], "--inter_op_threads=-3 must be >= -1"),
-    (["--eval_shards=-1"], "--eval_shards=-1 must be >= 0"),
-    (["--lr_schedule=cosine", "--lr_final=1"], "--lr_final=1.0 must be in [0, --lr=5e-05]"),
-    (["--lr_schedule=exponential", "--lr_decay_rate=0"], "--lr_decay_rate=0.0 must be in (0, 1]"),
     (["--lr_schedule=linear"], "lr_schedule"),
-    (["--lr_decay_steps=-1"], "--lr_decay_steps=-1 must be >= 0"),
     (["--validation=S5"], "--validation='S5': for synthetic, one of the training subjects"),
-    (["--validation=S11", "--eval_every=0"], "--validation=S11 needs periodic evaluations"),
-    (["--validation_protocol=256"], "--validation_protocol=256 needs --validation"),
     (["--validation=S11", "--validation_protocol=64"], "validation_protocol"),
-    (["--train_phases=3"], "--train_phases=3 must be 1 or 2"),
-    (["--weight_decay=-1"], "--weight_decay=-1.0 must be >= 0"),
 ])
 def test_bad_flags_fail_before_any_work(tmp_path, flags, message):
     d = str(tmp_path / "run")

@@ -138,7 +138,9 @@ def _compute_seconds(metrics):
     return sum(b - a for a, b in zip(times, times[1:]) if 0 < b - a < _PAUSE_S)
 
 
-def main(argv):
+def _check_flags(argv):
+    """The run, the runs to compare and the pretrained folder, checked before any work;
+    returns the run directory (absolute)."""
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     for holder in (_MODEL_DIR, _OUTPUT_DIR):
@@ -158,10 +160,12 @@ def main(argv):
     if _PRETRAINED_DIR.value and os.path.exists(_PRETRAINED_DIR.value):
         raise app.UsageError(f"--pretrained_dir={_PRETRAINED_DIR.value} exists; pretrained folders "
                              "are never overwritten (remove it first)")
+    return model_dir
 
-    from data_utils.plots import plot_training_curves
 
-    ckpt_dir = os.path.join(model_dir, "checkpoints")
+def _selected(model_dir):
+    """``(config, steps, checkpoint path, step, selection record)`` of ``--checkpoint``:
+    the steps named (several: a weight average), else the latest checkpoint."""
     selection = None
     try:
         config = run_config.read_run_config(model_dir)
@@ -175,18 +179,107 @@ def main(argv):
             print(f"--checkpoint={_CHECKPOINT.value}: step {best} (mean validation error "
                   f"{score:.4f}, {holdout} held out)", flush=True)
         steps = run_config.resolve_checkpoint_steps(model_dir, checkpoint_spec)
-        paths = [run_config.checkpoint_path(model_dir, s) for s in steps]
     except (ValueError, FileNotFoundError) as e:
         raise app.UsageError(str(e)) from None
-    averaged = [_record_path(p) for p in paths] if len(steps) > 1 else []
     if steps:
-        ckpt_path = run_config.last_checkpoint(paths)
-        step = str(run_config.checkpoint_step(ckpt_path))
+        ckpt_path = run_config.last_checkpoint(
+            [run_config.checkpoint_path(model_dir, s) for s in steps])
     else:
+        ckpt_dir = os.path.join(model_dir, "checkpoints")
         ckpt_path = run_dir.latest_checkpoint(ckpt_dir)
         if ckpt_path is None:
             raise app.UsageError(f"--model_dir={model_dir} has no checkpoint in {ckpt_dir}")
-        step = str(run_config.checkpoint_step(ckpt_path))
+    return config, steps, ckpt_path, str(run_config.checkpoint_step(ckpt_path)), selection
+
+
+def _evaluate_into(tmp, source, ckpt_flag, precision):
+    """``eval.py`` on both protocols into ``tmp`` (plots with the paper's 8 windows)."""
+    for protocol in ("srnn8", "256"):
+        extra = ([f"--plot_dir={tmp}/plots", f"--plot_actions={_PLOT_ACTIONS.value}",
+                  "--plot_windows=0"] if protocol == "srnn8" else [])
+        data = [f"--data_dir={_DATA_DIR.value}"] if _DATA_DIR.value else []
+        text = _run(["eval.py", f"--model_dir={source}", f"--protocol={protocol}"] + data
+                    + [f"--output_json={tmp}/eval_{protocol}.json",
+                       f"--output_md={tmp}/eval_{protocol}.md"] + ckpt_flag + extra
+                    + precision)
+        if protocol == "srnn8":
+            with open(os.path.join(tmp, "eval_srnn8.txt"), "w") as f:
+                f.write(text)
+
+
+def _run_json(tmp, model_dir, config, ckpt_path, step, averaged, selection, source, scratch):
+    """``run.json``: how the published weights were trained, chosen and scored."""
+    metrics = [m for m in run_config.read_jsonl(os.path.join(model_dir, "metrics.jsonl"))
+               if m["step"] <= int(step)]
+    result = json.load(open(os.path.join(tmp, "eval_srnn8.json")))
+    record = {
+        "command": " ".join(config["command"]),
+        "git_commit_of_last_start": config.get("git_commit"),
+        "git_dirty": config.get("git_dirty"),
+        "starts": config.get("starts"),
+        "init_from": config.get("init_from"),
+        "checkpoint": _record_path(ckpt_path),
+        "averaged_checkpoints": averaged or None,
+        "checkpoint_flag": _CHECKPOINT.value,
+        "checkpoint_selection": selection,
+        "iterations": run_config.total_iterations(config, ckpt_path),
+        # Per action, the training files the run read of those expected (train.py's
+        # record; None for runs from before it kept one).
+        "train_coverage": config.get("train_coverage"),
+        "iterations_this_run": int(step),
+        "compute_seconds": round(_compute_seconds(metrics)),
+        "compute_seconds_note": f"this run's steps: sum of the gaps between logged steps "
+                                f"under {_PAUSE_S} s (pauses between sessions left out)",
+        "published_from": (f"the float32 mean of {len(averaged)} checkpoints (scratch folder)"
+                           if scratch else _project_path(source)),
+        "model": result["model"],
+        # Without --precision the pretrained folder keeps the run's.
+        "eval_precision": _PRECISION.value or config["model"].get("precision", "float32"),
+        "average_srnn8": result["average"]["mean"],
+        "average_srnn8_zero_velocity": result["baselines"]["zero_velocity"]["average"]["mean"],
+        "average_256": json.load(open(os.path.join(tmp, "eval_256.json")))["average"]["mean"],
+    }
+    with open(os.path.join(tmp, "run.json"), "w") as f:
+        json.dump(record, f, indent=1)
+    return record
+
+
+def _training_curves(tmp, model_dir, config, zero_velocity):
+    from data_utils.plots import plot_training_curves
+    runs, points = {}, {}
+    for run in [model_dir] + list(_COMPARE.value):
+        label, run_metrics, run_history = _shifted(run)
+        runs[label] = (run_metrics, run_history)
+        # An averaged model is none of its curve's checkpoints: drawn beside them
+        # (this run's from the record and results just written to tmp).
+        points.update(_averaged_point(tmp if run == model_dir else run, label))
+    plot_training_curves(os.path.join(tmp, "training_curves.png"), runs,
+                         zero_velocity=zero_velocity, points=points,
+                         title=f"{config['flags'].get('dataset')}: {', '.join(runs)}")
+
+
+def _put_in_place(tmp, output, pretrained):
+    """``tmp`` becomes ``output`` (an older folder there is replaced only once the new
+    one is complete); a new pretrained folder gets its own results."""
+    backup = None
+    if os.path.exists(output):
+        backup = output + ".previous"
+        shutil.rmtree(backup, ignore_errors=True)
+        os.rename(output, backup)
+    if pretrained:
+        # The folder's own record of what its weights give (tests/test_pretrained.py).
+        for name in ("eval_srnn8.json", "eval_srnn8.md"):
+            shutil.copy(os.path.join(tmp, name), os.path.join(pretrained, name))
+    os.rename(tmp, output)
+    if backup:
+        shutil.rmtree(backup)
+
+
+def main(argv):
+    model_dir = _check_flags(argv)
+    config, steps, ckpt_path, step, selection = _selected(model_dir)
+    averaged = ([_record_path(run_config.checkpoint_path(model_dir, s)) for s in steps]
+                if len(steps) > 1 else [])
     source, created, scratch = model_dir, None, None
     precision = [f"--precision={_PRECISION.value}"] if _PRECISION.value else []
     checkpoint_arg = ",".join(map(str, steps)) if averaged else step
@@ -195,11 +288,9 @@ def main(argv):
               f"--checkpoint={checkpoint_arg}", f"--output_dir={_PRETRAINED_DIR.value}"]
              + precision)
         source = created = os.path.abspath(_PRETRAINED_DIR.value)
-
     output = os.path.abspath(_OUTPUT_DIR.value)
-    parent = os.path.dirname(output)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=".publish-", dir=parent)
+    os.makedirs(os.path.dirname(output), exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".publish-", dir=os.path.dirname(output))
     try:
         if averaged and not created:
             # The mean weights, at full precision, in a scratch folder removed at the end.
@@ -208,77 +299,14 @@ def main(argv):
             _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
                   f"--checkpoint={checkpoint_arg}", f"--output_dir={source}", "--dtype=float32"]
                  + precision)
-        ckpt_flag = [] if source != model_dir else [f"--checkpoint={step}"]
-        for protocol in ("srnn8", "256"):
-            extra = ([f"--plot_dir={tmp}/plots", f"--plot_actions={_PLOT_ACTIONS.value}",
-                      "--plot_windows=0"] if protocol == "srnn8" else [])
-            data = [f"--data_dir={_DATA_DIR.value}"] if _DATA_DIR.value else []
-            text = _run(["eval.py", f"--model_dir={source}", f"--protocol={protocol}"] + data
-                        + [f"--output_json={tmp}/eval_{protocol}.json",
-                           f"--output_md={tmp}/eval_{protocol}.md"] + ckpt_flag + extra
-                        + precision)
-            if protocol == "srnn8":
-                with open(os.path.join(tmp, "eval_srnn8.txt"), "w") as f:
-                    f.write(text)
+        _evaluate_into(tmp, source, [] if source != model_dir else [f"--checkpoint={step}"],
+                       precision)
         for name in ("metrics.jsonl", "eval_history.jsonl"):
             if os.path.isfile(os.path.join(model_dir, name)):
                 shutil.copy(os.path.join(model_dir, name), os.path.join(tmp, name))
-
-        metrics = [m for m in run_config.read_jsonl(os.path.join(model_dir, "metrics.jsonl"))
-                   if m["step"] <= int(step)]
-        result = json.load(open(os.path.join(tmp, "eval_srnn8.json")))
-        zero_velocity = result["baselines"]["zero_velocity"]["average"]["mean"]
-        record = {
-            "command": " ".join(config["command"]),
-            "git_commit_of_last_start": config.get("git_commit"),
-            "git_dirty": config.get("git_dirty"),
-            "starts": config.get("starts"),
-            "init_from": config.get("init_from"),
-            "checkpoint": _record_path(ckpt_path),
-            "averaged_checkpoints": averaged or None,
-            "checkpoint_flag": _CHECKPOINT.value,
-            "checkpoint_selection": selection,
-            "iterations": run_config.total_iterations(config, ckpt_path),
-            # Per action, the training files the run read of those expected (train.py's
-            # record; None for runs from before it kept one).
-            "train_coverage": config.get("train_coverage"),
-            "iterations_this_run": int(step),
-            "compute_seconds": round(_compute_seconds(metrics)),
-            "compute_seconds_note": f"this run's steps: sum of the gaps between logged steps "
-                                    f"under {_PAUSE_S} s (pauses between sessions left out)",
-            "published_from": (f"the float32 mean of {len(averaged)} checkpoints (scratch folder)"
-                               if scratch else _project_path(source)),
-            "model": result["model"],
-            # Without --precision the pretrained folder keeps the run's.
-            "eval_precision": _PRECISION.value or config["model"].get("precision", "float32"),
-            "average_srnn8": result["average"]["mean"],
-            "average_srnn8_zero_velocity": zero_velocity,
-            "average_256": json.load(open(os.path.join(tmp, "eval_256.json")))["average"]["mean"],
-        }
-        with open(os.path.join(tmp, "run.json"), "w") as f:
-            json.dump(record, f, indent=1)
-        runs, points = {}, {}
-        for run in [model_dir] + list(_COMPARE.value):
-            label, run_metrics, run_history = _shifted(run)
-            runs[label] = (run_metrics, run_history)
-            # An averaged model is none of its curve's checkpoints: drawn beside them
-            # (this run's from the record and results just written to tmp).
-            points.update(_averaged_point(tmp if run == model_dir else run, label))
-        plot_training_curves(os.path.join(tmp, "training_curves.png"), runs,
-                             zero_velocity=zero_velocity, points=points,
-                             title=f"{config['flags'].get('dataset')}: {', '.join(runs)}")
-        backup = None
-        if os.path.exists(output):
-            backup = output + ".previous"
-            shutil.rmtree(backup, ignore_errors=True)
-            os.rename(output, backup)
-        if _PRETRAINED_DIR.value:
-            # The folder's own record of what its weights give (tests/test_pretrained.py).
-            for name in ("eval_srnn8.json", "eval_srnn8.md"):
-                shutil.copy(os.path.join(tmp, name), os.path.join(source, name))
-        os.rename(tmp, output)
-        if backup:
-            shutil.rmtree(backup)
+        record = _run_json(tmp, model_dir, config, ckpt_path, step, averaged, selection, source, scratch)
+        _training_curves(tmp, model_dir, config, record["average_srnn8_zero_velocity"])
+        _put_in_place(tmp, output, created)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         if created:  # made by this call; a retry must be able to make it again
