@@ -4,7 +4,9 @@ Test protocols (docs/protocol.md): a fresh ``numpy.random.RandomState(1234567890
 action. H3.6M ("srnn8", Martinez et al. 2017): starts ``randint(16, T - 150)``
 alternating between the lengths of S5 sub-action 1 and 2, window i on sub-action
 ``i % 2 + 1``. CMU (Li et al. 2018): starts ``randint(0, n - 75)`` on the test
-file. ``"256"`` draws 256 windows the same way. Observed frames are
+file. ``"256"`` draws 256 windows the same way. ``"all"`` takes every window of
+every test file, starts ``0, 1, 2, ...`` (stride ``ALL_STRIDE`` at 25 Hz) up to the
+last whole window, in file order (both H3.6M sub-actions). Observed frames are
 ``[s, s + 50)`` and ground truth ``[s + 50, s + 75)``.
 """
 
@@ -12,17 +14,20 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["PROTOCOLS", "TEST_SEED", "OBSERVED", "HORIZON", "h36m_test_starts",
+__all__ = ["PROTOCOLS", "ALL_STRIDE", "TEST_SEED", "OBSERVED", "HORIZON", "h36m_test_starts",
            "cmu_test_starts", "TestWindows", "make_test_windows", "TrainWindowSampler"]
 
 OBSERVED = 50  # frames given to the model (2 s at 25 Hz)
 HORIZON = 25   # frames it predicts (1 s)
 
 TEST_SEED = 1234567890
-PROTOCOLS = {"srnn8": 8, "256": 256}
+# Windows per action drawn by each protocol; "all" (None) takes every window.
+PROTOCOLS = {"srnn8": 8, "256": 256, "all": None}
+ALL_STRIDE = 1  # frames at 25 Hz between two windows of the "all" protocol
 
 
 def num_windows(protocol):
+    """Windows per action of ``protocol`` (None: every window, ``"all"``)."""
     try:
         return PROTOCOLS[protocol]
     except KeyError:
@@ -32,8 +37,11 @@ def num_windows(protocol):
 
 def h36m_test_starts(length_sub1, length_sub2, protocol="srnn8"):
     """[(sub_action, start)] of the H3.6M protocol; lengths at 25 Hz."""
-    rng = np.random.RandomState(TEST_SEED)
     lengths = (length_sub1, length_sub2)
+    if num_windows(protocol) is None:
+        return [(sub + 1, s) for sub in range(2)
+                for s in range(0, lengths[sub] - OBSERVED - HORIZON + 1, ALL_STRIDE)]
+    rng = np.random.RandomState(TEST_SEED)
     out = []
     for i in range(num_windows(protocol)):
         sub = i % 2
@@ -43,6 +51,8 @@ def h36m_test_starts(length_sub1, length_sub2, protocol="srnn8"):
 
 def cmu_test_starts(length, protocol="srnn8", window=75):
     """[start] of the CMU protocol on a test file of ``length`` frames at 25 Hz."""
+    if num_windows(protocol) is None:
+        return list(range(0, length - window + 1, ALL_STRIDE))
     rng = np.random.RandomState(TEST_SEED)
     return [int(rng.randint(0, length - window)) for _ in range(num_windows(protocol))]
 

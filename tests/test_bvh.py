@@ -180,3 +180,17 @@ def test_dataset_recordings_round_trip_through_bvh(tmp_path, archive, member):
     got, names = bvh.forward_kinematics(str(tmp_path / "rec.bvh"))
     order = [names.index(n) for n in clip.skeleton.joint_names]
     assert np.abs(got[:200, order] - want).max() < 1e-3
+
+
+def test_forecast_plots_without_a_ground_truth(tmp_path):
+    """A forecast past the end of a clip has nothing to compare with: one panel, one row."""
+    from data_utils import plots
+    frames = _frames(H36M, n=75, seed=2)
+    gif = plots.plot_gif(str(tmp_path / "f.gif"), frames[45:50], None, frames[50:60], H36M, fps=25)
+    png = plots.plot_strip(str(tmp_path / "f.png"), frames[:50], np.zeros((0, 99)), frames[50:],
+                           H36M, every=6)
+    from PIL import Image
+    with Image.open(gif) as image:
+        assert image.n_frames == 15 and image.size[0] < 400  # one panel, not two
+    with Image.open(png) as image:
+        assert image.size[1] < 300  # the prediction row alone

@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -43,3 +45,28 @@ def test_sampler_is_reproducible_and_resumable():
     assert not np.array_equal(TrainWindowSampler(seqs, seed=8).batch_at(0, 5), stream[0])
     with pytest.raises(ValueError, match="seed"):
         TrainWindowSampler(seqs, seed=9).set_state(state)
+
+
+def test_all_protocol_takes_every_window_in_file_order():
+    from data_utils.windows import ALL_STRIDE
+    assert ALL_STRIDE == 1
+    starts = h36m_test_starts(200, 180, "all")
+    assert starts[:2] == [(1, 0), (1, 1)] and starts[125:127] == [(1, 125), (2, 0)]
+    assert len(starts) == (200 - 74) + (180 - 74) and starts[-1] == (2, 105)
+    assert cmu_test_starts(100, "all") == list(range(26))
+    assert cmu_test_starts(75, "all") == [0]
+
+
+def test_all_protocol_scores_every_window_of_the_dataset(synthetic_dataset):
+    import data_utils
+    from data_utils.synthetic import synthetic_root
+    from data_utils import h36m
+    ds = data_utils.load_dataset("synthetic", actions="walking", protocol="all",
+                                 stats=synthetic_dataset.stats, load_train=False)
+    tw = ds.test["walking"]
+    lengths = [len(np.loadtxt(os.path.join(synthetic_root(), h36m.relpath(5, "walking", sa)),
+                              delimiter=",")[::2]) for sa in (1, 2)]
+    assert tw.observed.shape[0] == sum(n - 74 for n in lengths)
+    result = data_utils.evaluate(data_utils.zero_velocity_predictor, ds)
+    assert result["protocol"] == "all"
+    assert result["actions"]["walking"]["num_windows"] == sum(n - 74 for n in lengths)
