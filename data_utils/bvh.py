@@ -53,7 +53,7 @@ def _children(skeleton):
 
 
 def _number(x):
-    return repr(float(x)) if x != 0 else "0"
+    return f"{float(x) + 0.0:.10g}"  # + 0.0: no "-0"
 
 
 def bvh_text(frames, skeleton, fps=25.0, order=DEFAULT_ORDER):
