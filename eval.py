@@ -135,11 +135,24 @@ def _dataset(source, dataset_name):
     return dataset
 
 
+def _print_out_of_range(result):
+    """The windows ``data_utils.ood`` flags, and the average without them."""
+    flagged = {a: e["flagged"] for a, e in result["out_of_distribution"]["actions"].items()
+               if e["flagged"]}
+    without = result["average_without_flagged"]
+    print(f"out-of-range windows ({result['out_of_distribution']['rule']}): "
+          + ("; ".join(f"{a} {', '.join(map(str, w))}" for a, w in flagged.items()) or "none"))
+    if flagged and without["mean"]:
+        print(f"  average without them ({without['windows_left_out']} left out): "
+              + ", ".join(f"{h}ms {v:.3f}" for h, v in zip(result["horizons_ms"], without["mean"])),
+              flush=True)
+
+
 def main(argv):
     windows = _check_flags(argv)
     import data_utils
     from cha_tf import scoring
-    from data_utils import report
+    from data_utils import ood, report
     from data_utils.files import atomic_write
 
     source = _source()
@@ -148,7 +161,10 @@ def main(argv):
         raise app.UsageError(f"--data_dir is required for --dataset={dataset_name}")
     dataset = _dataset(source, dataset_name)
     result, preds = data_utils.evaluate(source.predictor, dataset, model_name=source.name,
-                                        return_predictions=True)
+                                        return_predictions=True, per_window=True)
+    result["out_of_distribution"] = ood.ood_report(dataset)
+    result["average_without_flagged"] = ood.average_without_flagged(
+        result, result["out_of_distribution"])
     if source.averaged_steps:
         result["averaged_steps"] = source.averaged_steps
     baselines = {}
@@ -158,8 +174,10 @@ def main(argv):
         baselines["zero-velocity"] = zv
         result["baselines"] = {"zero_velocity": {"actions": zv["actions"], "average": zv["average"]}}
     print(report.render_terminal(result, baselines), flush=True)
+    _print_out_of_range(result)
     for path, text in ((_OUTPUT_JSON.value, lambda: json.dumps(result, indent=1)),
-                       (_OUTPUT_MD.value, lambda: report.render_markdown(result, baselines))):
+                       (_OUTPUT_MD.value, lambda: report.render_markdown(result, baselines)
+                        + ood.render_markdown(result))):
         if path:
             atomic_write(path, text())
             print(f"wrote {path}")

@@ -73,7 +73,7 @@ def predict_in_batches(predictor, observed, batch_size):
 
 
 def evaluate(predictor, dataset, model_name="model", actions=None, batch_size=256,
-             with_mpjpe=True, return_predictions=False):
+             with_mpjpe=True, return_predictions=False, per_window=False):
     """Score ``predictor`` on ``dataset``'s test windows.
 
     Args:
@@ -84,6 +84,8 @@ def evaluate(predictor, dataset, model_name="model", actions=None, batch_size=25
       batch_size: windows per predictor call.
       with_mpjpe: also compute the MPJPE (forward kinematics, mm).
       return_predictions: also return ``{action: raw predictions [n, 25, D]}``.
+      per_window: also keep each window's errors at the horizons
+        (``"window_errors"`` per action, ``[n][8]``; ``data_utils.ood``).
 
     Returns:
       The result dict of the JSON format in the README: dataset, protocol,
@@ -115,6 +117,8 @@ def evaluate(predictor, dataset, model_name="model", actions=None, batch_size=25
             "mean_all_frames": err.mean(0).tolist(),
             "num_windows": int(err.shape[0]),
         }
+        if per_window:
+            entry["window_errors"] = err[:, hz].tolist()
         if with_mpjpe:
             pos_err = np.linalg.norm(
                 forward_kinematics(pred_raw, dataset.skeleton)

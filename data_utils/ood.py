@@ -1,0 +1,94 @@
+"""How far each test window falls outside the training data (out-of-distribution report).
+
+For every window of a scored dataset, the largest standardised excursion of its
+frames: ``|x - mean| / std`` over the used dims, with the training statistics
+the model normalises with, for the 50 observed and the 25 future frames, the
+dim where it peaks, and the fraction of the 75 frames with any used dim beyond
+the threshold. The flag rule was fixed on 2026-12-21, before any model was
+scored with it: a window is **out of range** when any used dim of any of its 75
+frames lies beyond ``THRESHOLD_SD`` = 6 training standard deviations of the
+training mean. A data property only: the same windows are flagged for every
+model (and the zero-velocity baseline) of a dataset and statistics.
+
+``average_without_flagged`` recomputes a result's means without the flagged
+windows, from the per-window errors ``evaluate(..., per_window=True)`` keeps.
+"""
+
+import numpy as np
+
+__all__ = ["THRESHOLD_SD", "RULE", "ood_report", "average_without_flagged", "render_markdown"]
+
+THRESHOLD_SD = 6.0
+RULE = (f"a window is out of range when any used dim of any of its 75 frames lies beyond "
+        f"{THRESHOLD_SD:g} training standard deviations of the training mean")
+
+
+def _excursions(tw, stats, threshold):
+    future = stats.normalize(tw.future_raw).astype(np.float64)
+    observed = np.asarray(tw.observed, np.float64)
+    frames = np.abs(np.concatenate([observed, future], axis=1))  # [n, 75, d]
+    peak_dim = frames.max(axis=1).argmax(axis=-1)  # [n]
+    return {
+        "starts": [int(s) for s in tw.starts],
+        "max_sd": frames.max(axis=(1, 2)).round(3).tolist(),
+        "max_sd_observed": np.abs(observed).max(axis=(1, 2)).round(3).tolist(),
+        "max_sd_future": np.abs(future).max(axis=(1, 2)).round(3).tolist(),
+        "max_sd_dim": [int(stats.used_dims[d]) for d in peak_dim],
+        "frames_outside": (frames > threshold).any(axis=-1).mean(axis=-1).round(4).tolist(),
+    }
+
+
+def ood_report(dataset, threshold=THRESHOLD_SD):
+    """``{"rule", "threshold_sd", "actions": {action: per-window lists and "flagged"}}``
+    for every scored action of ``dataset``."""
+    actions = {}
+    for action, tw in dataset.test.items():
+        entry = _excursions(tw, dataset.stats, threshold)
+        entry["flagged"] = [i for i, m in enumerate(entry["max_sd"]) if m > threshold]
+        actions[action] = entry
+    return {"rule": RULE if threshold == THRESHOLD_SD else RULE.replace(
+        f"{THRESHOLD_SD:g} training", f"{threshold:g} training"), "threshold_sd": threshold,
+        "actions": actions}
+
+
+def average_without_flagged(result, report):
+    """Per-action means and their average over the actions without the flagged
+    windows (an action with every window flagged is left out); needs the
+    per-window errors of ``evaluate(..., per_window=True)``."""
+    per_action, left_out = {}, 0
+    for action, entry in result["actions"].items():
+        errors = np.asarray(entry["window_errors"], np.float64)
+        flagged = set(report["actions"].get(action, {}).get("flagged", []))
+        keep = [i for i in range(len(errors)) if i not in flagged]
+        left_out += len(errors) - len(keep)
+        if keep:
+            per_action[action] = {"mean": errors[keep].mean(0).tolist(), "num_windows": len(keep)}
+    mean = np.mean([v["mean"] for v in per_action.values()], 0).tolist() if per_action else []
+    return {"mean": mean, "actions": per_action, "windows_left_out": left_out,
+            "rule": report["rule"]}
+
+
+def render_markdown(result):
+    """The report's markdown section (empty without one)."""
+    report, without = result.get("out_of_distribution"), result.get("average_without_flagged")
+    if not report:
+        return ""
+    horizons = result["horizons_ms"]
+    lines = ["", "## Out-of-range test windows", "", f"Rule: {report['rule']}.", "",
+             "| action | windows | out of range | largest excursion (sd: observed / future, raw dim) "
+             "| " + " | ".join(f"{h} ms" for h in horizons) + " |",
+             "|---|---|---|---|" + "---|" * len(horizons)]
+    for action, entry in report["actions"].items():
+        peak = int(np.argmax(entry["max_sd"]))
+        flagged = ", ".join(str(i) for i in entry["flagged"]) or "none"
+        means = without["actions"].get(action, {}).get("mean") if without else None
+        cells = [f"{v:.3f}" for v in means] if means else ["n/a"] * len(horizons)
+        lines.append(f"| {action} | {len(entry['max_sd'])} | {flagged} | window {peak}: "
+                     f"{entry['max_sd_observed'][peak]:.1f} / {entry['max_sd_future'][peak]:.1f}, "
+                     f"dim {entry['max_sd_dim'][peak]} | " + " | ".join(cells) + " |")
+    if without and without["mean"]:
+        lines += ["", f"Average over the actions without the out-of-range windows "
+                  f"({without['windows_left_out']} left out): "
+                  + ", ".join(f"{h} ms {v:.3f}" for h, v in zip(horizons, without["mean"]))
+                  + ". The per-action errors in the table are those of the windows kept."]
+    return "\n".join(lines) + "\n"
