@@ -140,8 +140,13 @@ def _print_out_of_range(result):
     flagged = {a: e["flagged"] for a, e in result["out_of_distribution"]["actions"].items()
                if e["flagged"]}
     without = result["average_without_flagged"]
+    def listed(windows, total):
+        shown = ", ".join(map(str, windows[:8])) + (", ..." if len(windows) > 8 else "")
+        return f"{len(windows)} of {total} ({shown})"
+
     print(f"out-of-range windows ({result['out_of_distribution']['rule']}): "
-          + ("; ".join(f"{a} {', '.join(map(str, w))}" for a, w in flagged.items()) or "none"))
+          + ("; ".join(f"{a} {listed(w, result['actions'][a]['num_windows'])}"
+                       for a, w in flagged.items()) or "none"))
     if flagged and without["mean"]:
         print(f"  average without them ({without['windows_left_out']} left out): "
               + ", ".join(f"{h}ms {v:.3f}" for h, v in zip(result["horizons_ms"], without["mean"])),
