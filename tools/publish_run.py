@@ -62,7 +62,7 @@ _PRECISION = flags.DEFINE_enum(
     "precision", None, list(PRECISIONS),
     "Compute precision of the published numbers and of the pretrained folder's model "
     "(default: the run's own; float32 for a bf16-trained run's weights at full precision).")
-# Gaps between logged steps longer than this are pauses (stopped sessions), not compute.
+# Gaps between logged steps longer than this are pauses (a run stopped and resumed later), not compute.
 _PAUSE_S = 600
 
 
@@ -229,7 +229,7 @@ def _run_json(tmp, model_dir, config, ckpt_path, step, averaged, selection, sour
         "iterations_this_run": int(step),
         "compute_seconds": round(_compute_seconds(metrics)),
         "compute_seconds_note": f"this run's steps: sum of the gaps between logged steps "
-                                f"under {_PAUSE_S} s (pauses between sessions left out)",
+                                f"under {_PAUSE_S} s (pauses between starts left out)",
         "published_from": (f"the float32 mean of {len(averaged)} checkpoints (scratch folder)"
                            if scratch else _project_path(source)),
         "model": result["model"],
