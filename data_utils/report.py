@@ -149,7 +149,7 @@ def _gap_summary(gaps, protocol):
     text = (f"{gaps['met']} of {gaps['cells']} cells of the paper's {gaps['model']} rows met "
             "(error rounded to 0.01 at or below the paper's)")
     if protocol != "srnn8":
-        shown = "every-window ('all')" if protocol == "all" else f"{protocol}-window"
+        shown = "every-window ('all')" if protocol == "all" else protocol
         text += (f" (the paper's numbers come from the 8-window protocol, this result from "
                  f"the {shown} one)")
     ses = [m["gap_se"] for m in gaps["missed"] if m["gap_se"] is not None]
