@@ -27,8 +27,9 @@ cli.define_verbose()
 _DATASET = flags.DEFINE_enum("dataset", None, list(DATASETS),
                              "Dataset (default: the trained model's own).")
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder.")
-_PROTOCOL = flags.DEFINE_enum("protocol", "srnn8", list(PROTOCOLS),
-                              "srnn8: the 8 windows per action of the paper; 256: 256 windows.")
+_PROTOCOL = flags.DEFINE_enum(
+    "protocol", "srnn8", list(PROTOCOLS), "srnn8: the 8 windows per action of the paper; 256: "
+    "256 windows; all: every window of every test file (docs/protocol.md).")
 _VALIDATION = flags.DEFINE_string(
     "validation", None, "Score a split held out of training instead of the test windows: a "
     "training subject for h36m and synthetic (e.g. S11), a training trial for cmu (e.g. 5), as "

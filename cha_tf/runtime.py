@@ -9,6 +9,7 @@ reads the worker's role from ``TF_CONFIG``.
 
 import json
 import os
+import sys
 
 import tensorflow as tf
 
@@ -60,10 +61,21 @@ def set_threads(intra_op=0, inter_op=-1, workload="training"):
     ``(intra_op, inter_op)`` set, 0 meaning TensorFlow's default.
     """
     intra_op, inter_op = resolve_threads(intra_op, inter_op, workload)
-    if intra_op:
-        tf.config.threading.set_intra_op_parallelism_threads(intra_op)
-    if inter_op:
-        tf.config.threading.set_inter_op_parallelism_threads(inter_op)
+    try:
+        if intra_op:
+            tf.config.threading.set_intra_op_parallelism_threads(intra_op)
+        if inter_op:
+            tf.config.threading.set_inter_op_parallelism_threads(inter_op)
+    except RuntimeError:
+        # TensorFlow already ran in this process (a program that trains or
+        # evaluates twice, a notebook): its pools stay as they are.
+        have = (tf.config.threading.get_intra_op_parallelism_threads(),
+                tf.config.threading.get_inter_op_parallelism_threads())
+        if have != (intra_op, inter_op):
+            print(f"note: TensorFlow is already initialised in this process; its thread pools "
+                  f"stay {have[0] or 'default'}:{have[1] or 'default'} (intra:inter-op), not "
+                  f"{intra_op or 'default'}:{inter_op or 'default'}", file=sys.stderr, flush=True)
+        return have
     return intra_op, inter_op
 
 
