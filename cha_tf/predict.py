@@ -55,14 +55,14 @@ def observed_window(clip, last_frame=None):
     last = n - 1 if last_frame is None else int(last_frame)
     if not 0 <= last < n:
         raise DataError(f"last frame {last_frame} is outside the clip's frames 0..{n - 1}")
-    resampled = clips.resample(clip.frames, clip.fps)
     kept = int(np.floor(last / clip.fps * clips.MODEL_FPS + 1e-9)) + 1
     if kept < OBSERVED:
         need = int(np.ceil((OBSERVED - 1) * clip.fps / clips.MODEL_FPS)) + 1
         raise DataError(f"{last + 1} frames at {clip.fps:g} Hz ({(last + 1) / clip.fps:.2f} s) up to "
                         f"the last frame used; the model observes 2 s: {OBSERVED} frames at 25 Hz, "
                         f"at least {need} at {clip.fps:g} Hz")
-    return resampled[kept - OBSERVED:kept], resampled[kept:kept + HORIZON]
+    frames = clips.resample(clip.frames, clip.fps, start=kept - OBSERVED, stop=kept + HORIZON)
+    return frames[:OBSERVED], frames[OBSERVED:]
 
 
 def load_model(model_dir, checkpoint=None):

@@ -165,15 +165,14 @@ def _initial_weights(config, model_kwargs, model_dir):
                      "source_iterations": run_config.total_iterations(source_config, path)}
 
 
-def _make_trainer(config, dataset, model_dir, init_weights, strategy, eval_shards):
+def _make_trainer(config, dataset, model_kwargs, model_dir, init_weights, strategy,
+                  eval_shards):
     import data_utils
     from cha_tf.model import CHA
     from cha_tf.optimization import learning_rate_schedule
     from cha_tf.training import Trainer
     from data_utils.windows import TrainWindowSampler
     o, r = config.optimization, config.runtime
-    model_kwargs = config.model.model_kwargs(config.data.dataset,
-                                             dataset.stats.used_dims.tolist())
 
     def evaluate_fn(predictor):
         return data_utils.evaluate_with_validation(predictor, dataset,
@@ -267,12 +266,12 @@ def _train(config, command):
     previous, stats = _previous_run(config, model_dir)
     strategy = make_strategy(config.runtime.strategy)
     dataset = _load_data(config, stats)
-    init_weights, init_record = _initial_weights(
-        config, config.model.model_kwargs(config.data.dataset, dataset.stats.used_dims.tolist()),
-        model_dir)
+    model_kwargs = config.model.model_kwargs(config.data.dataset, dataset.stats.used_dims.tolist())
+    init_weights, init_record = _initial_weights(config, model_kwargs, model_dir)
     if init_record is None and previous is not None:
         init_record = previous.get("init_from")
-    trainer = _make_trainer(config, dataset, model_dir, init_weights, strategy, eval_shards)
+    trainer = _make_trainer(config, dataset, model_kwargs, model_dir, init_weights, strategy,
+                            eval_shards)
     # Before any record is written: a run whose checkpoints cannot be read is refused
     # with the directory as it was.
     resumed_from = trainer.restore()

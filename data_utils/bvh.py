@@ -20,8 +20,8 @@ import os
 import numpy as np
 
 from data_utils.files import atomic_write
-from data_utils.rotations import (EULER_ORDERS, euler_to_rotmat, expmap_to_rotmat,
-                                  rotmat_to_euler_order, rotmat_to_expmap)
+from data_utils.rotations import (euler_to_rotmat, expmap_to_rotmat, rotmat_to_euler_order,
+                                  rotmat_to_expmap)
 from data_utils.skeletons import SKELETONS, get_skeleton
 
 __all__ = ["BvhMotion", "write_bvh", "read_bvh", "bvh_text", "forward_kinematics",
@@ -60,14 +60,16 @@ def bvh_text(frames, skeleton, fps=25.0, order=DEFAULT_ORDER):
     """The BVH file (``str``) of raw expmap ``frames`` ``[T, D]`` of ``skeleton``."""
     skeleton = get_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
     order = order.upper()
-    if order not in EULER_ORDERS:
-        raise ValueError(f"unknown rotation order {order!r}; expected one of {', '.join(EULER_ORDERS)}")
     frames = np.asarray(frames, np.float64)
     if frames.ndim != 2 or frames.shape[1] != skeleton.num_dims:
         raise ValueError(f"frames of shape {frames.shape}: the {skeleton.name} skeleton needs "
                          f"[frames, {skeleton.num_dims}]")
     if not fps > 0:
         raise ValueError(f"fps must be > 0, got {fps}")
+    # The angles first: an unknown order fails (data_utils.rotations) before any text is made.
+    local = np.swapaxes(expmap_to_rotmat(frames[:, 3:].reshape(len(frames), -1, 3), exact=True),
+                        -1, -2)
+    angles = np.degrees(rotmat_to_euler_order(local, order))  # [T, J, 3]
     offsets, kids = skeleton.offsets_array(), _children(skeleton)
     rotation_channels = " ".join(f"{a}rotation" for a in order)
     lines = ["HIERARCHY"]
@@ -88,9 +90,6 @@ def bvh_text(frames, skeleton, fps=25.0, order=DEFAULT_ORDER):
         lines.append(pad + "}")
 
     joint(0, 0)
-    J = skeleton.num_joints
-    local = np.swapaxes(expmap_to_rotmat(frames[:, 3:].reshape(-1, J, 3), exact=True), -1, -2)
-    angles = np.degrees(rotmat_to_euler_order(local, order))  # [T, J, 3]
     motion = np.concatenate([frames[:, None, 0:3], angles], axis=1).reshape(len(frames), -1) + 0.0
     lines += ["MOTION", f"Frames: {len(frames)}", f"Frame Time: {1.0 / fps:.10g}"]
     lines += [" ".join(f"{v:.10g}" for v in row) for row in motion]
@@ -120,6 +119,24 @@ def _rotation_order(path, joint):
                          "expected three rotation channels (X/Y/Zrotation, any order) and "
                          "optionally X/Y/Zposition")
     return "".join(c[0] for c in names)
+
+
+def _joint_motions(path, flat, rows):
+    """Per joint of ``flat`` (file order): ``(joint, parent, position, local)``, its
+    position channels as ``{axis: [T] values}`` and its local rotation ``[T, 3, 3]``
+    from its rotation channels in the joint's own order (None without any)."""
+    column = 0
+    for joint, parent in flat:
+        values = rows[:, column:column + len(joint.Channels)]
+        column += len(joint.Channels)
+        order = _rotation_order(path, joint)
+        position = {_POSITION.index(c): values[:, i] for i, c in enumerate(joint.Channels)
+                    if c in _POSITION}
+        local = None
+        if order:
+            angles = np.stack([values[:, joint.Channels.index(a + "rotation")] for a in order], -1)
+            local = euler_to_rotmat(np.radians(angles), order)
+        yield joint, parent, position, local
 
 
 def _motion_rows(path, width):
@@ -212,37 +229,25 @@ def read_bvh(path, skeleton=None):
     joints = {j.Name: (j, parent) for j, parent in flat}
     skeleton = _pick_skeleton(path, list(joints), skeleton)
     notes = _check_hierarchy(path, skeleton, joints)
-    orders = {j.Name: _rotation_order(path, j) for j, _ in flat}
-    width = sum(len(j.Channels) for j, _ in flat)
-    rows = _motion_rows(path, width)
+    rows = _motion_rows(path, sum(len(j.Channels) for j, _ in flat))
     if container.FrameCount != len(rows):
         notes.append(f"the header says {container.FrameCount} frames; {len(rows)} are there")
     if not container.FrameTime > 0:
         raise ValueError(f"{path}: Frame Time {container.FrameTime} is not a positive number")
     frames = np.zeros((len(rows), skeleton.num_dims))
-    column = 0
-    for j, _ in flat:
-        values = rows[:, column:column + len(j.Channels)]
-        column += len(j.Channels)
+    for j, _, position, local in _joint_motions(path, flat, rows):
         if j.Name not in skeleton.joint_names:
             continue
         k = skeleton.joint_index(j.Name)
-        position = [values[:, j.Channels.index(c)] for c in _POSITION if c in j.Channels]
         if k == 0 and len(position) == 3:
-            frames[:, 0:3] = np.stack(position, -1)
+            frames[:, 0:3] = np.stack([position[a] for a in range(3)], -1)
         elif position and k != 0:
             offset = np.asarray(j.Offset, np.float64)
-            moved = np.abs(np.stack([values[:, j.Channels.index(c)] for c in _POSITION
-                                     if c in j.Channels], -1)
-                           - offset[[_POSITION.index(c) for c in _POSITION if c in j.Channels]])
-            if moved.max() > 1e-3 * max(np.linalg.norm(offset), 1.0):
+            moved = max(np.abs(v - offset[a]).max() for a, v in position.items())
+            if moved > 1e-3 * max(np.linalg.norm(offset), 1.0):
                 raise ValueError(f"{path}: joint {j.Name} moves along its position channels; the "
                                  f"{skeleton.name} skeleton has fixed bones")
-        order = orders[j.Name]
-        if order:
-            angles = np.radians(np.stack([values[:, j.Channels.index(a + "rotation")]
-                                          for a in order], -1))
-            local = euler_to_rotmat(angles, order)
+        if local is not None:
             frames[:, 3 + 3 * k:6 + 3 * k] = rotmat_to_expmap(np.swapaxes(local, -1, -2))
     return BvhMotion(frames=frames, fps=1.0 / container.FrameTime, skeleton=skeleton, notes=notes)
 
@@ -255,22 +260,17 @@ def forward_kinematics(path):
     container = bvhio.readAsBvh(path, loadKeyFrames=False)
     flat = _flatten(container.Root)
     rows = _motion_rows(path, sum(len(j.Channels) for j, _ in flat))
-    world, pos, column, names = {}, {}, 0, []
-    for j, parent in flat:
-        values = rows[:, column:column + len(j.Channels)]
-        column += len(j.Channels)
+    world, pos, names = {}, {}, []
+    for j, parent, position, local in _joint_motions(path, flat, rows):
         offset = np.asarray(j.Offset, np.float64)
-        order = _rotation_order(path, j)
-        local = (euler_to_rotmat(np.radians(np.stack(
-            [values[:, j.Channels.index(a + "rotation")] for a in order], -1)), order)
-            if order else np.broadcast_to(np.eye(3), (len(rows), 3, 3)))
+        if local is None:
+            local = np.broadcast_to(np.eye(3), (len(rows), 3, 3))
         if parent is None:
-            here = (np.stack([values[:, j.Channels.index(c)] for c in _POSITION], -1)
-                    if all(c in j.Channels for c in _POSITION) else np.broadcast_to(offset, (len(rows), 3)))
+            pos[j.Name] = (np.stack([position[a] for a in range(3)], -1) if len(position) == 3
+                           else np.broadcast_to(offset, (len(rows), 3)))
             world[j.Name] = local
         else:
-            here = pos[parent] + np.einsum("tij,j->ti", world[parent], offset)
+            pos[j.Name] = pos[parent] + np.einsum("tij,j->ti", world[parent], offset)
             world[j.Name] = world[parent] @ local
-        pos[j.Name] = here
         names.append(j.Name)
     return np.stack([pos[n] for n in names], 1), names

@@ -27,8 +27,8 @@ from data_utils.io import DataError, parse_motion_bytes
 from data_utils.rotations import expmap_to_rotmat, rotmat_to_expmap, slerp_rotmats
 from data_utils.skeletons import SKELETONS, get_skeleton
 
-__all__ = ["Clip", "FORMATS", "check_format", "DATASET_FPS", "MODEL_FPS", "read_clip", "write_clip", "resample",
-           "skeleton_of_width"]
+__all__ = ["Clip", "FORMATS", "check_format", "DATASET_FPS", "MODEL_FPS", "read_clip", "write_clip",
+           "resample", "resampled_length", "skeleton_of_width"]
 
 FORMATS = (".txt", ".csv", ".bvh", ".npz")
 DATASET_FPS = 50.0  # the datasets' text files
@@ -136,19 +136,36 @@ def read_clip(path, fps=None, skeleton=None):
     return Clip(frames=frames, fps=rate, skeleton=found, notes=notes)
 
 
-def resample(frames, fps, target_fps=MODEL_FPS):
-    """``[T, D]`` raw expmap frames at ``fps`` -> frames at ``target_fps``."""
-    frames = np.asarray(frames, np.float64)
+def _stride(fps, target_fps):
+    """``k`` where ``fps`` is ``k x target_fps`` (every k-th frame), else None."""
     ratio = fps / target_fps
-    if abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1:
-        return frames[::int(round(ratio))]
-    times = np.arange(0.0, (len(frames) - 1) / fps + 1e-9, 1.0 / target_fps) * fps
+    return int(round(ratio)) if abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1 else None
+
+
+def resampled_length(num_frames, fps, target_fps=MODEL_FPS):
+    """Frames at ``target_fps`` of a clip of ``num_frames`` at ``fps`` (its first at time 0)."""
+    step = _stride(fps, target_fps)
+    if step:
+        return (num_frames - 1) // step + 1
+    return int(np.floor((num_frames - 1) / fps * target_fps + 1e-9)) + 1
+
+
+def resample(frames, fps, target_fps=MODEL_FPS, start=0, stop=None):
+    """``[T, D]`` raw expmap frames at ``fps`` -> frames ``start .. stop - 1`` at
+    ``target_fps`` (default all of them); only the frames around those are read."""
+    frames = np.asarray(frames, np.float64)
+    length = resampled_length(len(frames), fps, target_fps)
+    stop = length if stop is None else min(stop, length)
+    step = _stride(fps, target_fps)
+    if step:
+        return frames[start * step:stop * step:step]
+    times = np.arange(start, stop) * (fps / target_fps)
     lo = np.minimum(np.floor(times).astype(int), len(frames) - 1)
     hi = np.minimum(lo + 1, len(frames) - 1)
     t = times - lo
     J = (frames.shape[1] - 3) // 3
-    rot = expmap_to_rotmat(frames[:, 3:].reshape(-1, J, 3), exact=True)
-    mid = slerp_rotmats(rot[lo], rot[hi], np.broadcast_to(t[:, None], (len(t), J)))
+    rotations = [expmap_to_rotmat(frames[i, 3:].reshape(-1, J, 3), exact=True) for i in (lo, hi)]
+    mid = slerp_rotmats(*rotations, np.broadcast_to(t[:, None], (len(t), J)))
     root = frames[lo, :3] * (1 - t[:, None]) + frames[hi, :3] * t[:, None]
     return np.concatenate([root, rotmat_to_expmap(mid).reshape(len(t), -1)], axis=1)
 

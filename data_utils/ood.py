@@ -19,8 +19,14 @@ import numpy as np
 __all__ = ["THRESHOLD_SD", "RULE", "ood_report", "average_without_flagged", "render_markdown"]
 
 THRESHOLD_SD = 6.0
-RULE = (f"a window is out of range when any used dim of any of its 75 frames lies beyond "
-        f"{THRESHOLD_SD:g} training standard deviations of the training mean")
+
+
+def _rule(threshold):
+    return (f"a window is out of range when any used dim of any of its 75 frames lies beyond "
+            f"{threshold:g} training standard deviations of the training mean")
+
+
+RULE = _rule(THRESHOLD_SD)
 
 
 def _excursions(tw, stats, threshold):
@@ -46,9 +52,7 @@ def ood_report(dataset, threshold=THRESHOLD_SD):
         entry = _excursions(tw, dataset.stats, threshold)
         entry["flagged"] = [i for i, m in enumerate(entry["max_sd"]) if m > threshold]
         actions[action] = entry
-    return {"rule": RULE if threshold == THRESHOLD_SD else RULE.replace(
-        f"{THRESHOLD_SD:g} training", f"{threshold:g} training"), "threshold_sd": threshold,
-        "actions": actions}
+    return {"rule": _rule(threshold), "threshold_sd": threshold, "actions": actions}
 
 
 def average_without_flagged(result, report):

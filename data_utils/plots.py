@@ -46,17 +46,23 @@ def _setup(ax, center, radius=800):
     ax.view_init(elev=10, azim=-70)
 
 
+def _sequences(true_raw, pred_raw, skeleton):
+    """``[(label, positions, colours)]``: the ground truth (when there is one) and the
+    prediction, the rows of a strip and the panels of a GIF."""
+    rows = [("prediction", forward_kinematics(pred_raw, skeleton), ("#9b59b6", "#2ecc71"))]
+    if true_raw is not None and len(true_raw):
+        rows.insert(0, ("ground truth", forward_kinematics(true_raw, skeleton),
+                        ("#1f77b4", "#d62728")))
+    return rows
+
+
 def plot_strip(path, observed_raw, true_raw, pred_raw, skeleton, title="", every=3):
     """A PNG strip: last observed frames, then ground truth (top) and prediction
     (bottom); ``true_raw=None`` (a forecast past the end of a clip) draws the
     prediction row alone."""
-    pred_pos = forward_kinematics(pred_raw, skeleton)
-    rows = [("prediction", pred_pos, ("#9b59b6", "#2ecc71"))]
-    if true_raw is not None and len(true_raw):
-        rows.insert(0, ("ground truth", forward_kinematics(true_raw, skeleton),
-                        ("#1f77b4", "#d62728")))
+    rows = _sequences(true_raw, pred_raw, skeleton)
     obs_pos = forward_kinematics(observed_raw[-4:], skeleton)
-    frames = list(range(0, pred_pos.shape[0], every))
+    frames = list(range(0, len(pred_raw), every))
     cols = len(obs_pos) + len(frames)
     fig = plt.figure(figsize=(2.0 * cols, 2.8 * len(rows)))
     center = obs_pos[-1, 0]
@@ -83,11 +89,7 @@ def plot_gif(path, observed_raw, true_raw, pred_raw, skeleton, title="", fps=12)
     """An animated GIF: observed frames, then ground truth beside the prediction
     (the prediction alone where ``true_raw`` is None)."""
     obs = forward_kinematics(observed_raw, skeleton)
-    pred_pos = forward_kinematics(pred_raw, skeleton)
-    panels = [("prediction", pred_pos, ("#9b59b6", "#2ecc71"))]
-    if true_raw is not None and len(true_raw):
-        panels.insert(0, ("ground truth", forward_kinematics(true_raw, skeleton),
-                          ("#1f77b4", "#d62728")))
+    panels = _sequences(true_raw, pred_raw, skeleton)
     fig = plt.figure(figsize=(3 * len(panels), 3.2))
     axes = [fig.add_subplot(1, len(panels), i + 1, projection="3d") for i in range(len(panels))]
     center = obs[-1, 0]
@@ -112,7 +114,7 @@ def plot_gif(path, observed_raw, true_raw, pred_raw, skeleton, title="", fps=12)
         fig.suptitle(f"{title}  {label}", fontsize=8)
         return []
 
-    anim = animation.FuncAnimation(fig, update, frames=n_obs + pred_pos.shape[0])
+    anim = animation.FuncAnimation(fig, update, frames=n_obs + len(pred_raw))
     anim.save(path, writer=animation.PillowWriter(fps=fps))
     plt.close(fig)
     return path

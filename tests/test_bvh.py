@@ -129,6 +129,11 @@ def test_text_and_npz_clips_round_trip_and_resample(tmp_path):
     between = res[1, 3:6]  # 40 ms = 4.8 frames: 80% of the way from frame 4 to frame 5
     assert np.linalg.norm(between - frames[4, 3:6]) < np.linalg.norm(frames[5, 3:6] - frames[4, 3:6])
     np.testing.assert_allclose(res[1, :3], 0.2 * frames[4, :3] + 0.8 * frames[5, :3], atol=1e-9)
+    # A range of the resampled frames is that slice of them, for both kinds of rate.
+    for fps in (50, 120):
+        assert len(clips.resample(frames, fps)) == clips.resampled_length(len(frames), fps)
+        np.testing.assert_array_equal(clips.resample(frames, fps, start=3, stop=9),
+                                      clips.resample(frames, fps)[3:9])
 
 
 def test_clip_faults_are_one_clear_line(tmp_path):
