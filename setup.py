@@ -37,7 +37,9 @@ setup(
         "gpu": ["tensorflow[and-cuda]" + TF_BOUNDS],
         "tf": ["tensorflow" + TF_BOUNDS],
         "bvh": ["bvhio>=1.5,<2"],  # BVH files: cha_tf.predict, data_utils.convert
-        "test": ["pytest>=7,<10", "pytest-xdist>=3.5,<4", "scipy>=1.10,<2", "bvhio>=1.5,<2"],
+        "litert": ["ai-edge-litert>=2.1,<3"],  # LiteRT interpreter: cha_tf.litert, Forecaster
+        "test": ["pytest>=7,<10", "pytest-xdist>=3.5,<4", "scipy>=1.10,<2", "bvhio>=1.5,<2",
+                 "ai-edge-litert>=2.1,<3"],
     },
     license="MIT",
 )

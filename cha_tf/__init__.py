@@ -20,6 +20,7 @@ _LAZY = {
     "load_preset": "cha_tf.preset",
     "predict": "cha_tf.predict",
     "Forecast": "cha_tf.predict",
+    "Forecaster": "cha_tf.forecaster",
 }
 
 

@@ -5,7 +5,7 @@ from keras import ops
 
 __all__ = ["HierarchicalConv1D", "IMPLEMENTATIONS"]
 
-IMPLEMENTATIONS = ("per_node", "fused", "im2col")
+IMPLEMENTATIONS = ("per_node", "fused", "im2col", "dense")
 
 
 def _consecutive(channels):
@@ -99,7 +99,9 @@ class HierarchicalConv1D(keras.layers.Layer):
         tiny nodes, slower backward for H2/H3's large ones; ``"im2col"`` one
         matrix product per node, forward and backward (``_conv_im2col``): the
         fastest for H2/H3 on AVX2 CPUs without oneDNN's AVX-512 convolution
-        kernels. All hold the same per-node weights and compute the same
+        kernels; ``"dense"`` one convolution over all input channels whose
+        kernel holds each node's weights in its own rows and columns and zeros
+        elsewhere (one op for H1's 20 nodes: the LiteRT export's H1). All hold the same per-node weights and compute the same
         function; see ``benchmarks/layers.py`` for which is faster where.
 
     Example:
@@ -153,6 +155,7 @@ class HierarchicalConv1D(keras.layers.Layer):
 
     def build(self, input_shape):
         channels = input_shape[-1]
+        self._input_channels = channels
         top = max(max(g) for g in self.groups)
         if channels is not None and top >= channels:
             raise ValueError(
@@ -207,12 +210,25 @@ class HierarchicalConv1D(keras.layers.Layer):
         if implementation in ("per_node", "im2col"):
             return (tuple(ops.cast(w, dtype) for w in self.kernels),
                     tuple(ops.cast(b, dtype) for b in self.biases))
+        if implementation == "dense":
+            return self._prepare_dense(dtype)
         k, c, f = self.kernel_size, self.max_inputs, self.filters
         kernel = ops.stack([ops.pad(w, [[0, 0], [0, c - len(g)], [0, 0]])
                             for g, w in zip(self.groups, self.kernels)], axis=0)  # [N, K, C, F]
         kernel = ops.reshape(kernel, (self.num_nodes, k * c, f))
         bias = ops.concatenate([ops.expand_dims(b, 0) for b in self.biases], axis=0)
         return ops.cast(kernel, dtype), ops.cast(bias, dtype)
+
+    def _prepare_dense(self, dtype):
+        """``[K, C_in, N*F]``: node n's kernel in the rows of its channels, columns
+        ``[n*F, (n+1)*F)``, zeros elsewhere (placed by one-hot products, so that
+        the gradient reaches the node kernels)."""
+        columns = []
+        for g, w in zip(self.groups, self.kernels):
+            placement = ops.one_hot(ops.convert_to_tensor(g), self._input_channels, dtype=w.dtype)
+            columns.append(ops.einsum("kcf,cd->kdf", w, placement))
+        kernel = ops.concatenate(columns, axis=-1)
+        return ops.cast(kernel, dtype), ops.cast(ops.concatenate(self.biases, axis=0), dtype)
 
     def _node_input(self, inputs, n):
         """Node ``n``'s channels: a slice where they are consecutive (H2, H3), else a gather."""
@@ -233,6 +249,9 @@ class HierarchicalConv1D(keras.layers.Layer):
             inputs = ops.pad(inputs, [[0, 0], [pad_left, pad_right], [0, 0]])
         if implementation == "fused":
             return self._fused(inputs, *prepared)
+        if implementation == "dense":
+            kernel, bias = prepared
+            return ops.conv(inputs, kernel, strides=1, padding="valid") + bias
         kernels, biases = prepared
         if self._split_cuts is not None:
             parts = ops.split(inputs, self._split_cuts, axis=-1) if self._split_cuts else [inputs]

@@ -197,11 +197,13 @@ class CHA(keras.Model):
             buffer = ops.fori_loop(0, self.horizon, step, buffer)
         return buffer[:, c:, :]
 
-    def _rollout_sliding(self, buffer, long_feature, weights):
-        """Inference rollout whose short encoder reuses the previous step's outputs."""
+    def _rollout_sliding(self, buffer, long_feature, weights, first_window=None):
+        """Inference rollout whose short encoder reuses the previous step's outputs.
+        ``first_window``: the first window's ``(feature, level_outputs)`` when the
+        caller has them already (``cha_tf.streaming.stream_step``)."""
         encoder = self.short_encoder
         window = self._window(buffer, 0)
-        feature, levels = encoder.encode_window(window, weights)
+        feature, levels = first_window or encoder.encode_window(window, weights)
         buffer = self._write(buffer, 0, self._decode(long_feature, feature, window))
 
         def step(k, state):

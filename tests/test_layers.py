@@ -81,7 +81,7 @@ def test_im2col_kernel_gradient_equals_the_convolutions():
 
 @pytest.mark.parametrize("dtype, tolerance", [("float32", 1e-5), ("mixed_bfloat16", 2e-2)])
 def test_implementations_share_weights_value_and_gradients(dtype, tolerance):
-    """per_node, fused and im2col layers with the same weights: same outputs and
+    """per_node, fused, im2col and dense layers with the same weights: same outputs and
     gradients in training (no dropout) and at inference, including where a node's
     channels are not consecutive (a gather) and nodes differ in width."""
     import keras
@@ -91,7 +91,7 @@ def test_implementations_share_weights_value_and_gradients(dtype, tolerance):
     x = tf.constant(np.random.RandomState(5).normal(size=(2, 13, 7)).astype("float32"))
     upstream = tf.constant(np.random.RandomState(6).normal(size=(2, 13, 15)).astype("float32"))
     results = {}
-    for impl in ("per_node", "fused", "im2col"):
+    for impl in ("per_node", "fused", "im2col", "dense"):
         layer = HierarchicalConv1D(groups=groups, filters=5, dropout=0.0, dtype=dtype,
                                    implementation=impl)
         layer(x)
@@ -107,7 +107,7 @@ def test_implementations_share_weights_value_and_gradients(dtype, tolerance):
                 loss = tf.reduce_sum(y * upstream)
             out += [y] + tape.gradient(loss, [x] + layer.trainable_weights)
         results[impl] = [np.asarray(tf.cast(t, "float32")) for t in out]
-    for impl in ("fused", "im2col"):
+    for impl in ("fused", "im2col", "dense"):
         for a, b in zip(results[impl], results["per_node"]):
             assert np.abs(a - b).max() <= tolerance * max(1.0, np.abs(b).max()), impl
 

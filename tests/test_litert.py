@@ -1,0 +1,151 @@
+"""LiteRT export and the streaming Forecaster on a small trained run."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import run_script
+
+pytest.importorskip("ai_edge_litert")
+
+
+@pytest.fixture(scope="module")
+def exports(tiny_run, tmp_path_factory):
+    """The tiny run exported as LiteRT (fp32, int8) and as a SavedModel."""
+    base = tmp_path_factory.mktemp("exports")
+    lite = run_script(["-m", "cha_tf.export", f"--model_dir={tiny_run}",
+                       f"--export_dir={base / 'lite'}", "--format=litert",
+                       "--litert_variants=fp32,int8"])
+    assert "stream_int8.tflite" in lite.stdout
+    run_script(["-m", "cha_tf.export", f"--model_dir={tiny_run}",
+                f"--export_dir={base / 'saved'}"])
+    return {"litert": str(base / "lite" / "1"), "saved": str(base / "saved" / "1"),
+            "run": tiny_run}
+
+
+@pytest.fixture(scope="module")
+def recording(tiny_run):
+    """Raw frames [120, D] near the training distribution."""
+    from cha_tf import loading
+    _, stats, _, _ = loading.load_run(tiny_run)
+    mean, std = np.float32(stats["mean"]), np.float32(stats["std"])
+    walk = np.cumsum(np.random.RandomState(3).normal(size=(120, len(mean))), axis=0) / 10
+    return (mean + std * np.sin(walk)).astype(np.float32)
+
+
+def _saved_forecast(path, seed):
+    import tensorflow as tf
+    fn = tf.saved_model.load(path).signatures["serving_default"]
+    return fn(seed=tf.constant(seed))["prediction"].numpy()
+
+
+def test_litert_export_files_and_fp32_parity_with_the_saved_model(exports, recording):
+    from cha_tf.litert import LiteRTModel
+    folder = exports["litert"]
+    assert sorted(os.listdir(folder)) == ["forecast_fp32.tflite", "forecast_int8.tflite",
+                                          "metadata.json", "stream_fp32.tflite",
+                                          "stream_int8.tflite"]
+    meta = json.load(open(os.path.join(folder, "metadata.json")))
+    assert meta["format"] == "litert" and meta["dataset"] == "synthetic"
+    sizes = {n: os.path.getsize(os.path.join(folder, n)) for n in meta["files"]}
+    assert sizes == {n: e["bytes"] for n, e in meta["files"].items()}
+    assert sizes["forecast_int8.tflite"] < 0.7 * sizes["forecast_fp32.tflite"]
+
+    seeds = np.stack([recording[i:i + 50] for i in (0, 30, 70)])
+    expected = _saved_forecast(exports["saved"], seeds)
+    fp32 = LiteRTModel(os.path.join(folder, "forecast_fp32.tflite"), num_threads=1)
+    got = np.concatenate([fp32.forecast(s[None]) for s in seeds])
+    assert got.shape == expected.shape == (3, 25, recording.shape[1])
+    assert np.abs(got - expected).max() <= 1e-4
+    assert np.abs(fp32.forecast(seeds) - expected).max() <= 1e-4  # batch 3 after a resize
+    int8 = LiteRTModel(os.path.join(folder, "forecast_int8.tflite"), num_threads=1)
+    error = np.abs(int8.forecast(seeds[:1]) - expected[:1]).max()
+    assert 0 < error < 0.1 * np.abs(expected).max()  # quantised, yet the same forecast
+
+
+def test_litert_model_rejects_bad_input_naming_the_file(exports, recording):
+    from cha_tf.litert import LiteRTModel
+    path = os.path.join(exports["litert"], "forecast_fp32.tflite")
+    model = LiteRTModel(path, num_threads=1)
+    with pytest.raises(ValueError, match=r"forecast_fp32.tflite: seed must be \[batch, 50, "):
+        model.forecast(recording[None, :40])
+    bad = recording[None, :50].copy()
+    bad[0, 3, 2] = np.nan
+    with pytest.raises(ValueError, match="must be finite"):
+        model.forecast(bad)
+    with pytest.raises(ValueError, match="stream_step.. needs stream_"):
+        model.stream_step(recording[:1], {})
+    with pytest.raises(FileNotFoundError, match="no such LiteRT file"):
+        LiteRTModel(path + ".missing")
+
+
+def test_litert_export_never_overwrites_a_version(exports, tmp_path):
+    base = os.path.dirname(exports["litert"])
+    before = sorted(os.listdir(exports["litert"]))
+    proc = run_script(["-m", "cha_tf.export", f"--model_dir={exports['run']}",
+                       f"--export_dir={base}", "--format=litert", "--version=1",
+                       "--litert_variants=fp32"], check=False)
+    assert proc.returncode != 0 and "already exists" in proc.stderr
+    assert sorted(os.listdir(exports["litert"])) == before
+    proc = run_script(["-m", "cha_tf.export", f"--model_dir={exports['run']}",
+                       f"--export_dir={tmp_path}", "--format=litert",
+                       "--litert_variants=fp32,int4"], check=False)
+    assert proc.returncode != 0 and "--litert_variants must be some of" in proc.stderr
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("backend", ["keras", "saved", "litert"])
+def test_forecaster_matches_a_fresh_batch_1_forecast(exports, recording, backend):
+    """Each push after the first 50 frames gives the fresh call's forecast on the
+    last 50 frames (fp32, within 1e-5 of its scale), through all three backends."""
+    import cha_tf
+    path = {"keras": exports["run"], "saved": exports["saved"], "litert": exports["litert"]}
+    forecaster = cha_tf.Forecaster.load(path[backend], variant="fp32")
+    checked = 0
+    for t, frame in enumerate(recording):
+        forecast = forecaster.push(frame)
+        if t < 49:
+            assert forecast is None and not forecaster.ready
+            continue
+        if t in (49, 50, 77, 119):
+            expected = _saved_forecast(exports["saved"], recording[None, t - 49:t + 1])[0]
+            assert forecast.shape == expected.shape
+            assert np.abs(forecast - expected).max() <= 1e-5 * max(1, np.abs(expected).max())
+            checked += 1
+    assert checked == 4 and forecaster.frames_kept == 120
+
+
+def test_forecaster_at_50_hz_keeps_every_other_frame(exports, recording):
+    import cha_tf
+    at_25 = cha_tf.Forecaster.load(exports["run"])
+    at_50 = cha_tf.Forecaster.load(exports["run"], input_fps=50)
+    doubled = np.repeat(recording[:60], 2, axis=0)
+    doubled[1::2] += 100.0  # the dropped frames: far off, must not matter
+    out_25 = [at_25.push(f) for f in recording[:60]]
+    out_50 = [at_50.push(f) for f in doubled]
+    assert all(o is None for o in out_50[1::2])
+    for a, b in zip(out_25[49:], out_50[98::2]):
+        np.testing.assert_allclose(a, b, atol=1e-6)
+    with pytest.raises(ValueError, match="input_fps must be 25 or 50"):
+        cha_tf.Forecaster(at_25.backend, input_fps=30)
+
+
+def test_forecaster_rejects_bad_frames_and_keeps_its_state(exports, recording):
+    import cha_tf
+    forecaster = cha_tf.Forecaster.load(exports["litert"], variant="fp32")
+    for frame in recording[:50]:
+        forecaster.push(frame)
+    state = {k: v.copy() for k, v in forecaster.state.items()}
+    with pytest.raises(ValueError, match=r"frame 50 \(0-based\) must hold"):
+        forecaster.push(recording[50, :-1])
+    bad = recording[50].copy()
+    bad[0] = np.inf
+    with pytest.raises(ValueError, match=r"frame 50 \(0-based\) must be finite"):
+        forecaster.push(bad)
+    assert all(np.array_equal(state[k], forecaster.state[k]) for k in state)
+    forecaster.reset()
+    assert forecaster.push(recording[0]) is None and forecaster.frames_seen == 1
+    with pytest.raises(FileNotFoundError, match="without stream_float16.tflite"):
+        cha_tf.Forecaster.load(exports["litert"], variant="float16")
