@@ -3,6 +3,7 @@
   python eval.py --dataset=h36m --data_dir=h3.6m.zip --baseline=zero_velocity
   python eval.py --model_dir=RUN --data_dir=h3.6m.zip [--checkpoint=N] --protocol=256
   python eval.py --saved_model=EXPORT/1 --data_dir=h3.6m.zip --plot_dir=plots
+  python eval.py --litert=EXPORT/1/forecast_int8.tflite --data_dir=h3.6m.zip
   python eval.py --model_dir=RUN --data_dir=h3.6m.zip --validation=S11 --protocol=256
   python eval.py --model_dir=RUN --data_dir=h3.6m.zip --validation=S11 --protocol=256 \
       --checkpoint=1000-6000      # the mean of the weights of the steps evaluated in 1000-6000
@@ -49,6 +50,8 @@ _PRECISION = flags.DEFINE_enum(
     "Compute precision of --model_dir's model (default: the one it was trained or published "
     "in); e.g. float32 for weights trained with --precision=mixed_bfloat16.")
 _SAVED_MODEL = flags.DEFINE_string("saved_model", None, "An exported EXPORT_DIR/VERSION.")
+_LITERT = flags.DEFINE_string("litert", None, "A LiteRT forecast file, EXPORT_DIR/VERSION/"
+                              "forecast_{fp32,float16,int8}.tflite (export --format=litert).")
 _ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actions.")
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the result JSON here.")
 _OUTPUT_MD = flags.DEFINE_string("output_md", None, "Write the markdown tables here.")
@@ -81,9 +84,10 @@ def _check_flags(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     sources = [n for n, v in (("--baseline", _BASELINE.value), ("--model_dir", _MODEL_DIR.value),
-                              ("--saved_model", _SAVED_MODEL.value)) if v]
+                              ("--saved_model", _SAVED_MODEL.value),
+                              ("--litert", _LITERT.value)) if v]
     if len(sources) != 1:
-        raise app.UsageError("give exactly one of --baseline, --model_dir, --saved_model"
+        raise app.UsageError("give exactly one of --baseline, --model_dir, --saved_model, --litert"
                              + (f" (got {', '.join(sources)})" if sources else ""))
     if _CHECKPOINT.value and not _MODEL_DIR.value:
         raise app.UsageError("--checkpoint needs --model_dir")
@@ -98,8 +102,10 @@ def _check_flags(argv):
 def _source():
     """The ``cha_tf.scoring.ScoringSource`` the flags name."""
     from cha_tf import scoring
-    if not (_MODEL_DIR.value or _SAVED_MODEL.value):
+    if not (_MODEL_DIR.value or _SAVED_MODEL.value or _LITERT.value):
         return scoring.zero_velocity()
+    if _LITERT.value:
+        return scoring.from_litert(_LITERT.value)
     from cha_tf.runtime import set_threads
     set_threads(workload="inference")  # before any TensorFlow work
     if _SAVED_MODEL.value:

@@ -38,8 +38,10 @@ _LATENCY_ROUNDS = flags.DEFINE_integer(
     "latency_rounds", 5, "With --only=latency: rounds of timed calls alternating between the "
     "graphs (Keras call, tf.function, each SavedModel), --latency_runs split over them.")
 _SKIP_CEM = flags.DEFINE_bool("skip_cem", False, "Skip the (slow, 177 M-parameter) CEM model.")
-_ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, latency (includes bandwidth), "
-                         "bandwidth, memory (the default: all of these), frozen (not by "
+_ONLY = flags.DEFINE_list("only", [], "Subset of: matmul, train, bandwidth, memory (the "
+                         "default: these four), latency (not by default: every SavedModel in "
+                         "this process, several GB; benchmarks/latency.py times each graph in "
+                         "a process of its own; includes bandwidth), frozen (not by "
                          "default: batch-1 forecasts with the weights frozen into the graph), "
                          "inference (not by default: forecasts per --inference_sets, "
                          "interleaved).")
@@ -587,7 +589,10 @@ def main(argv):
 
     from cha_tf.complexity import forecast_macs
     from cha_tf.runtime import set_threads
-    only = set(_ONLY.value) or {"matmul", "train", "latency", "memory"}
+    # Batch-1 latency is benchmarks/latency.py's (one child process per graph):
+    # --only=latency here builds every SavedModel in this one process, and a
+    # default run that did grew to 24 GB on a 24 GiB machine.
+    only = set(_ONLY.value) or {"matmul", "train", "bandwidth", "memory"}
     # Automatic threads follow the training setting when training is timed.
     workload = "training" if "train" in only else "inference"
     intra_op, inter_op = set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload)

@@ -1,13 +1,13 @@
 """Predictors: normalised observed frames in, normalised predicted frames out.
 
-``data_utils.evaluate`` scores any such callable; these wrap a Keras model and a
-loaded SavedModel so that both are scored by the same code.
+``data_utils.evaluate`` scores any such callable; these wrap a Keras model, a
+loaded SavedModel and a LiteRT file so that all are scored by the same code.
 """
 
 import numpy as np
 import tensorflow as tf
 
-__all__ = ["keras_predictor", "saved_model_predictor"]
+__all__ = ["keras_predictor", "saved_model_predictor", "litert_predictor"]
 
 
 def keras_predictor(model, jit_compile=False, shards=1):
@@ -60,4 +60,24 @@ def saved_model_predictor(export_path):
         return out["prediction"].numpy()
 
     predict.loaded = loaded
+    return predict
+
+
+def litert_predictor(path, num_threads=None):
+    """Predictor over a LiteRT ``forecast_*.tflite`` (``cha_tf.litert``): its raw
+    frames in and out, converted with the export's own statistics (the dropped
+    dims at their mean, which the model does not read)."""
+    from cha_tf.litert import LiteRTModel
+    model = LiteRTModel(path, num_threads)
+    stats = model.metadata["stats"]
+    mean, std = np.float32(stats["mean"]), np.float32(stats["std"])
+    used = np.asarray(stats["used_dims"])
+
+    def predict(observed):
+        observed = np.asarray(observed, np.float32)
+        raw = np.broadcast_to(mean, observed.shape[:2] + mean.shape).copy()
+        raw[..., used] = observed * std[used] + mean[used]
+        return (model.forecast(raw)[..., used] - mean[used]) / std[used]
+
+    predict.model = model
     return predict

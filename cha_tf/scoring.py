@@ -13,7 +13,7 @@ import os
 
 from cha_tf.config import ConfigError
 
-__all__ = ["ScoringSource", "from_run", "from_saved_model", "zero_velocity", "dataset_to_score",
+__all__ = ["ScoringSource", "from_run", "from_saved_model", "from_litert", "zero_velocity", "dataset_to_score",
            "holdout_warning"]
 
 
@@ -88,6 +88,18 @@ def from_saved_model(export_path):
                          name=f"CHA (SavedModel {export_path})",
                          stats=data_utils.NormStats.from_dict(meta["stats"]),
                          trained_on=meta["dataset"], loaded=export_path)
+
+
+def from_litert(path):
+    """A LiteRT ``forecast_*.tflite`` of ``cha_tf.litert`` (its variant named)."""
+    import data_utils
+    from cha_tf.predictors import litert_predictor
+    predictor = litert_predictor(path)
+    meta = predictor.model.metadata
+    return ScoringSource(predictor=predictor,
+                         name=f"CHA (LiteRT {predictor.model.variant}, {path})",
+                         stats=data_utils.NormStats.from_dict(meta["stats"]),
+                         trained_on=meta["dataset"], loaded=path)
 
 
 def zero_velocity():

@@ -149,3 +149,38 @@ def test_forecaster_rejects_bad_frames_and_keeps_its_state(exports, recording):
     assert forecaster.push(recording[0]) is None and forecaster.frames_seen == 1
     with pytest.raises(FileNotFoundError, match="without stream_float16.tflite"):
         cha_tf.Forecaster.load(exports["litert"], variant="float16")
+
+
+def test_latency_benchmark_times_each_graph_in_its_own_process(exports, tmp_path):
+    """benchmarks/latency.py on the tiny run's LiteRT export (found, not rewritten)."""
+    import shutil
+    export_dir = tmp_path / "exports"
+    shutil.copytree(exports["litert"], export_dir / "litert" / "1")
+    out = tmp_path / "latency.json"
+    proc = run_script(["benchmarks/latency.py", f"--model_dir={exports['run']}",
+                       f"--export_dir={export_dir}", f"--output_json={out}", "--runs=3",
+                       "--batch64_runs=1", "--stream_frames=4", "--threads=1",
+                       "--graphs=litert_int8,stream_litert_fp32,keras"])
+    assert "exported" not in proc.stdout  # the existing export was reused
+    result = json.loads(out.read_text())
+    graphs = {g["graph"]: g for g in result["graphs"]}
+    assert set(graphs) == {"litert_int8", "stream_litert_fp32", "keras"}
+    assert graphs["litert_int8"]["batch1"]["count"] == 3
+    assert graphs["litert_int8"]["batch64_samples_per_s"] > 0
+    assert graphs["stream_litert_fp32"]["per_frame"]["count"] == 4
+    assert all(g["peak_rss_mb"] > 10 for g in graphs.values())
+    assert result["threads"] == 1 and result["machine"]["cores"] >= 1
+    assert result["file_bytes"]["forecast_int8.tflite"] > 0
+    bad = run_script(["benchmarks/latency.py", "--graphs=keras,tpu"], check=False)
+    assert bad.returncode != 0 and "--graphs: unknown tpu" in bad.stderr
+
+
+def test_parity_script_compares_outputs_and_errors(exports, tmp_path):
+    out = tmp_path / "parity.json"
+    proc = run_script(["benchmarks/litert_parity.py", f"--saved_model={exports['saved']}",
+                       f"--litert_dir={exports['litert']}", f"--output_json={out}"])
+    result = json.loads(out.read_text())
+    assert result["fp32"]["max_abs_diff"] <= 1e-4
+    assert result["int8"]["max_abs_diff"] > result["fp32"]["max_abs_diff"]
+    assert len(result["int8"]["change"]) == len(result["horizons_ms"]) == 8
+    assert "float16" not in result and "LiteRT int8" in proc.stdout

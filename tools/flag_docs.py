@@ -30,6 +30,8 @@ COMMANDS = (
     ("python benchmarks/speed.py", ["benchmarks/speed.py"], "speed.py"),
     ("python benchmarks/evaluation.py", ["benchmarks/evaluation.py"], "evaluation.py"),
     ("python benchmarks/layers.py", ["benchmarks/layers.py"], "layers.py"),
+    ("python benchmarks/latency.py", ["benchmarks/latency.py"], "latency.py"),
+    ("python examples/stream_replay.py", ["examples/stream_replay.py"], "stream_replay.py"),
 )
 # Flags the commands define through shared helpers (--verbose, --checkpoint).
 SHARED_MODULES = ("cha_tf.cli", "cha_tf.checkpoint_spec")
