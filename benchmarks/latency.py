@@ -119,7 +119,6 @@ def _feed(stats, frames, seed=0):
 
 def _forecast_fn(graph, model_dir, paths, threads):
     """``(forecast(raw [B, 50, D]) -> raw, stats)`` of a batch graph."""
-    import numpy as np
     if graph.startswith("litert_"):
         from cha_tf.litert import LiteRTModel
         model = LiteRTModel(os.path.join(paths["litert"], f"forecast_{graph[7:]}.tflite"),
@@ -128,7 +127,7 @@ def _forecast_fn(graph, model_dir, paths, threads):
     import tensorflow as tf
     if graph == "keras":
         from cha_tf import loading
-        from cha_tf.export import ServingModule
+        from cha_tf.serving import ServingModule
         model, stats, config, _ = loading.load_checkpoints(model_dir)
         module = ServingModule(model, stats, config["flags"]["dataset"], None)
         fn = tf.function(module.forecast_raw)

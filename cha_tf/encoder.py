@@ -51,6 +51,13 @@ class HierarchicalEncoder(keras.layers.Layer):
       (2, 256)
     """
 
+    # Inference form of the output FC's product: "per_frame" (below, for XLA) or
+    # "flat", one [batch, T*C] x [T*C, F] product: the LiteRT export's, whose
+    # int8 quantisation then scales the weights per output unit (a per-frame
+    # batched product gets one scale for all 3.3 M weights). Same function;
+    # not part of the config.
+    feature_layout = "per_frame"
+
     def __init__(self, h1_inputs, h2_inputs, h3_inputs, filters=(64, 256, 320), units=256,
                  kernel_size=5, dropout=0.2, negative_slope=0.2,
                  feature_activation="leaky_relu",
@@ -135,8 +142,14 @@ class HierarchicalEncoder(keras.layers.Layer):
             # CPU back-end runs at about half the memory rate of the batched
             # [T, 1, C] x [T, C, F] one.
             kernel, bias = prepared if prepared is not None else self._prepare_feature()
-            per_frame = ops.matmul(ops.transpose(ops.cast(x, kernel.dtype), (1, 0, 2)), kernel)
-            x = ops.cast(ops.sum(ops.cast(per_frame, "float32"), axis=0), kernel.dtype) + bias
+            frames, channels, units = kernel.shape
+            if self.feature_layout == "flat":
+                flat = ops.reshape(ops.cast(x, kernel.dtype), (-1, frames * channels))
+                x = ops.matmul(flat, ops.reshape(kernel, (frames * channels, units))) + bias
+            else:
+                per_frame = ops.matmul(ops.transpose(ops.cast(x, kernel.dtype), (1, 0, 2)),
+                                       kernel)
+                x = ops.cast(ops.sum(ops.cast(per_frame, "float32"), axis=0), kernel.dtype) + bias
         if self.feature_activation == "leaky_relu":
             x = ops.leaky_relu(x, negative_slope=self.negative_slope)
         return x

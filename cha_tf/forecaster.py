@@ -29,7 +29,7 @@ class KerasBackend:
     def __init__(self, model, stats, dataset, jit_compile=False):
         import tensorflow as tf
 
-        from cha_tf.export import ServingModule
+        from cha_tf.serving import ServingModule
         self.module = ServingModule(model, stats, dataset, metadata_path=None)
         self.num_raw_dims = self.module.num_raw_dims
         self.observed_frames = int(model.observed_frames)

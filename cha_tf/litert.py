@@ -54,6 +54,9 @@ def litert_model(model):
     copy = CHA.from_config(config)
     copy.build((1, model.observed_frames, model.num_dims))
     copy.set_weights(model.get_weights())
+    if model.encoder_type == "chm":
+        for encoder in (copy.long_encoder, copy.short_encoder):
+            encoder.feature_layout = "flat"  # per-unit int8 scales (HierarchicalEncoder)
     return copy
 
 
@@ -78,7 +81,7 @@ def _functions(model, stats, dataset):
     """The forecast and stream concrete functions of a LiteRT copy of ``model``, and
     the module that holds the copy (the functions reference its variables weakly:
     keep it alive while converting)."""
-    from cha_tf.export import ServingModule
+    from cha_tf.serving import ServingModule
     module = ServingModule(litert_model(model), stats, dataset, metadata_path=None)
     seed = tf.TensorSpec([1, module.observed_frames_value, module.num_raw_dims], tf.float32,
                          name="seed")
@@ -97,7 +100,7 @@ def _functions(model, stats, dataset):
 def export_litert(model, stats, dataset, export_base, version=None, extra_metadata=None,
                   variants=None, progress=print):
     """Write the LiteRT files of ``model`` to ``export_base/version``; returns its path."""
-    from cha_tf.export import build_metadata, write_version
+    from cha_tf.serving import build_metadata, write_version
     variants = list(variants or VARIANTS)
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown or not variants:
