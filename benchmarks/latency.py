@@ -47,6 +47,7 @@ _STREAM_FRAMES = flags.DEFINE_integer("stream_frames", 200, "Timed pushes per st
 _THREADS = flags.DEFINE_integer("threads", 0, "Threads per graph (0: the machine's cores).")
 _GRAPHS = flags.DEFINE_list("graphs", list(GRAPHS), f"Subset of {', '.join(GRAPHS)}.")
 _CHILD = flags.DEFINE_string("child", None, "(internal) time this one graph and print JSON.")
+_CHILD_PATHS = flags.DEFINE_string("child_paths", None, "(internal) the exports, as JSON.")
 
 
 def cpu_record():
@@ -193,7 +194,7 @@ def run_child(graph, paths, threads):
     cmd = [sys.executable, os.path.abspath(__file__), f"--child={graph}",
            f"--model_dir={_MODEL_DIR.value}", f"--runs={_RUNS.value}",
            f"--batch64_runs={_BATCH64_RUNS.value}", f"--stream_frames={_STREAM_FRAMES.value}",
-           f"--threads={threads}", f"--export_dir={json.dumps(paths)}"]
+           f"--threads={threads}", f"--child_paths={json.dumps(paths)}"]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     if proc.returncode != 0:
         return {"graph": graph, "error": proc.stderr.strip().splitlines()[-1:]}
@@ -236,7 +237,7 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     threads = _THREADS.value or os.cpu_count()
     if _CHILD.value:
-        paths = json.loads(_EXPORT_DIR.value)
+        paths = json.loads(_CHILD_PATHS.value)
         out = time_graph(_CHILD.value, _MODEL_DIR.value, paths, _RUNS.value,
                          _BATCH64_RUNS.value, _STREAM_FRAMES.value, threads)
         out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -261,8 +262,8 @@ def main(argv):
             resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
     print_table(result)
     if _OUTPUT_JSON.value:
-        with open(_OUTPUT_JSON.value, "w") as f:
-            json.dump(result, f, indent=1)
+        from data_utils.files import atomic_write
+        atomic_write(_OUTPUT_JSON.value, json.dumps(result, indent=1))  # never a half-written file
         print(f"wrote {_OUTPUT_JSON.value}")
     return 0
 

@@ -83,8 +83,8 @@ def main(argv):
                   + f"   max |output diff| {r['max_abs_diff']:.2e}")
             print(f"{'  change':<22}" + " ".join(f"{v:+6.3f}" for v in r["change"]))
     if _OUTPUT_JSON.value:
-        with open(_OUTPUT_JSON.value, "w") as f:
-            json.dump(out, f, indent=1)
+        from data_utils.files import atomic_write
+        atomic_write(_OUTPUT_JSON.value, json.dumps(out, indent=1))  # never a half-written file
         print(f"wrote {_OUTPUT_JSON.value}")
     return 0
 

@@ -24,7 +24,7 @@ FRAME_RATE_HZ = 25.0
 class ServingModule(tf.Module):
     """Wraps a CHA model with its statistics behind explicit serving signatures."""
 
-    def __init__(self, model, stats, dataset, metadata_path, jit_compile=False):
+    def __init__(self, model, stats, dataset, metadata_path=None, jit_compile=False):
         super().__init__(name="cha_serving")
         self.model = model
         # The forecast itself may be XLA-compiled (fewer, fused kernels: about

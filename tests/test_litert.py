@@ -184,3 +184,11 @@ def test_parity_script_compares_outputs_and_errors(exports, tmp_path):
     assert result["int8"]["max_abs_diff"] > result["fp32"]["max_abs_diff"]
     assert len(result["int8"]["change"]) == len(result["horizons_ms"]) == 8
     assert "float16" not in result and "LiteRT int8" in proc.stdout
+
+
+def test_eval_scores_a_litert_file(exports):
+    proc = run_script(["eval.py", f"--litert={exports['litert']}/forecast_int8.tflite"])
+    assert "CHA (LiteRT int8" in proc.stdout and "walking" in proc.stdout.lower()
+    bad = run_script(["eval.py", f"--litert={exports['litert']}/forecast_int8.tflite",
+                      f"--model_dir={exports['run']}"], check=False)
+    assert bad.returncode != 0 and "give exactly one of" in bad.stderr
