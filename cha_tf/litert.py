@@ -20,13 +20,15 @@ channel, activations quantised per batch at run time, integer products): a
 quarter of the file, which is what lets one rollout step's weights stay in a
 CPU's cache. The graph converted is the SavedModel's with the variables frozen
 into constants (converting the SavedModel itself keeps them as resource
-variables that the file does not hold: a 0.75 MB model whose outputs are NaN),
-float32 compute, and the inference implementations the LiteRT runtime
-(XNNPACK) runs fastest: H1 as one ``dense`` convolution, H2 / H3 one
-convolution per node (``per_node``): 1,925 ops per H3.6M forecast against 3,016
-with the SavedModel's implementations (2026-12-21, a 2-core AVX2 AMD EPYC; an
-output FC as one flat product instead of one per frame, or per-node slices
-instead of one split, changed int8 batch-1 latency by under 3%: 41.0-43.3 ms).
+variables that the file does not hold: a file under 1 MB whose outputs are NaN),
+float32 compute, and inference implementations chosen for the LiteRT runtime
+(XNNPACK): H1 as one ``dense`` convolution, H2 / H3 one convolution per node
+(``per_node``), 1,925 ops per H3.6M forecast against 3,016 with the SavedModel's
+(2026-12-21, a 2-core AVX2 AMD EPYC); each encoder's output FC as one flat
+product (``HierarchicalEncoder.feature_layout``), which int8 quantises per
+output unit (the per-frame batched product got one scale for all its weights:
++0.012 Euler error at 80 ms). ``benchmarks/litert_parity.py`` measures the
+variants' accuracy, ``benchmarks/latency.py`` their speed (docs/performance.md).
 """
 
 import json

@@ -137,3 +137,20 @@ def test_bfloat16_training_gradients_match_plain_convolutions(groups):
     for a, b in zip(fast, plain):
         a, b = np.asarray(tf.cast(a, "float32")), np.asarray(tf.cast(b, "float32"))
         assert np.abs(a - b).max() <= 2e-2 * np.abs(b).max()
+
+
+def test_encoder_feature_layouts_compute_the_same_function():
+    """The output FC per frame (XLA's layout) or as one flat product (LiteRT's)."""
+    import keras
+    from cha_tf.encoder import HierarchicalEncoder
+    from cha_tf.skeleton import H36M, build_hierarchy
+    keras.utils.set_random_seed(0)
+    h = build_hierarchy(H36M)
+    encoder = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=(4, 8, 8),
+                                  units=16)
+    x = np.random.RandomState(0).normal(size=(3, 20, 54)).astype("float32")
+    per_frame = np.asarray(encoder(x, training=False))
+    encoder.feature_layout = "flat"
+    flat = np.asarray(encoder(x, training=False))
+    assert HierarchicalEncoder.feature_layout == "per_frame"
+    np.testing.assert_allclose(flat, per_frame, rtol=1e-5, atol=1e-5)
