@@ -34,7 +34,9 @@ sys.path.insert(0, ROOT)
 GRAPHS = ("keras", "saved_model", "saved_model_xla", "litert_fp32", "litert_float16",
           "litert_int8", "stream_keras", "stream_saved_model", "stream_litert_fp32",
           "stream_litert_int8")
-DEADLINE_MS = 40.0  # one forecast per frame at 25 Hz
+# cha_tf.forecaster.DEADLINE_MS, not imported: it loads Keras, and this parent
+# process stays small (each graph is timed in a child of its own).
+DEADLINE_MS = 40.0
 
 _MODEL_DIR = flags.DEFINE_string("model_dir", "pretrained/h36m", "Run or pretrained folder.")
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.")
@@ -101,13 +103,18 @@ def _percentiles(seconds):
             "max_ms": float(ms.max()), "count": int(ms.size)}
 
 
-def _timed(fn, runs):
+def _timed_each(fn, args):
+    """Seconds of ``fn(arg)`` for each of ``args``."""
     times = []
-    for _ in range(runs):
+    for arg in args:
         t = time.perf_counter()
-        fn()
+        fn(arg)
         times.append(time.perf_counter() - t)
     return times
+
+
+def _timed(fn, runs):
+    return _timed_each(lambda _: fn(), range(runs))
 
 
 def _feed(stats, frames, seed=0):
@@ -164,7 +171,7 @@ def time_graph(graph, model_dir, paths, runs, batch64_runs, stream_frames, threa
         feed = _feed(stats, 50 + stream_frames)
         for frame in feed[:50]:
             forecaster.push(frame)
-        times = [t for t in _timed_each(forecaster.push, feed[50:])]
+        times = _timed_each(forecaster.push, feed[50:])
         out["per_frame"] = _percentiles(times)
         out["per_frame"]["missed_deadline"] = int(sum(t * 1e3 > DEADLINE_MS for t in times))
         return out
@@ -181,13 +188,6 @@ def time_graph(graph, model_dir, paths, runs, batch64_runs, stream_frames, threa
     times = _timed(lambda: forecast(batch), batch64_runs)
     out["batch64_samples_per_s"] = float(64 / np.median(times))
     return out
-
-
-def _timed_each(push, frames):
-    for frame in frames:
-        t = time.perf_counter()
-        push(frame)
-        yield time.perf_counter() - t
 
 
 def run_child(graph, paths, threads):

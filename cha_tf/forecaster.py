@@ -20,7 +20,10 @@ import numpy as np
 
 from cha_tf import streaming
 
-__all__ = ["Forecaster", "KerasBackend", "SavedModelBackend", "LiteRTBackend"]
+__all__ = ["Forecaster", "KerasBackend", "SavedModelBackend", "LiteRTBackend", "DEADLINE_MS"]
+
+# A live feed at the model's 25 Hz gives each forecast one frame's time.
+DEADLINE_MS = 1000.0 / 25
 
 
 class KerasBackend:
@@ -29,21 +32,17 @@ class KerasBackend:
     def __init__(self, model, stats, dataset, jit_compile=False):
         import tensorflow as tf
 
-        from cha_tf.serving import ServingModule
-        self.module = ServingModule(model, stats, dataset, metadata_path=None)
-        self.num_raw_dims = self.module.num_raw_dims
-        self.observed_frames = int(model.observed_frames)
-        self.horizon = int(model.horizon)
-        self.state_shapes = streaming.state_shapes(model)
-        self.dataset = dataset
-        specs = self.module.stream_specs(batch=1)
-        self._step = tf.function(lambda frame, *state: self.module.stream_raw(
-            frame, dict(zip(streaming.STATE_NAMES, state))), input_signature=specs,
-            jit_compile=jit_compile)
+        from cha_tf.serving import ServingModule, build_metadata
+        self.module = ServingModule(model, stats, dataset)
+        _describe(self, build_metadata(model, stats, dataset))
+        self._step = tf.function(self.module.stream_outputs,
+                                 input_signature=self.module.stream_specs(batch=1),
+                                 jit_compile=jit_compile)
 
     def step(self, frame, state):
-        prediction, state = self._step(frame, *(state[n] for n in streaming.STATE_NAMES))
-        return prediction.numpy(), state
+        out = self._step(frame, *(state[n] for n in streaming.STATE_NAMES))
+        prediction = out.pop("prediction")
+        return prediction.numpy(), out
 
 
 class SavedModelBackend:
@@ -83,10 +82,10 @@ class LiteRTBackend:
 
 
 def _describe(backend, meta):
-    """An exported backend's shapes, from its metadata."""
+    """A backend's shapes, from its export metadata (``cha_tf.serving.build_metadata``)."""
     if "stream_state" not in meta:
-        raise ValueError("the export's metadata has no stream_state: exported before "
-                         "streaming existed, or not a CHM model")
+        raise ValueError("no stream state in the metadata: streaming needs the CHM encoders "
+                         "(encoder_type 'chm'), and an export made since streaming exists")
     backend.num_raw_dims = int(meta["num_raw_dims"])
     backend.observed_frames = int(meta["observed_frames"])
     backend.horizon = int(meta["horizon"])
@@ -125,8 +124,8 @@ class Forecaster:
             return cls(LiteRTBackend(path, num_threads), input_fps)
         if not os.path.isdir(path):
             raise FileNotFoundError(f"{path}: no such file or folder")
-        stream_file = os.path.join(path, f"stream_{variant}.tflite")
         if os.path.isfile(os.path.join(path, "metadata.json")):
+            stream_file = os.path.join(path, f"stream_{variant}.tflite")
             if not os.path.isfile(stream_file):
                 raise FileNotFoundError(f"{path}: LiteRT export without stream_{variant}.tflite"
                                         f" (has {', '.join(sorted(os.listdir(path)))})")

@@ -101,8 +101,9 @@ class HierarchicalConv1D(keras.layers.Layer):
         fastest for H2/H3 on AVX2 CPUs without oneDNN's AVX-512 convolution
         kernels; ``"dense"`` one convolution over all input channels whose
         kernel holds each node's weights in its own rows and columns and zeros
-        elsewhere (one op for H1's 20 nodes: the LiteRT export's H1). All hold the same per-node weights and compute the same
-        function; see ``benchmarks/layers.py`` for which is faster where.
+        elsewhere (one op for H1's 20 nodes: the LiteRT export's H1). All hold
+        the same per-node weights and compute the same function; see
+        ``benchmarks/layers.py`` for which is faster where.
 
     Example:
       >>> layer = HierarchicalConv1D(groups=[[0, 1], [1, 2, 3]], filters=8)

@@ -37,8 +37,6 @@ import os
 import numpy as np
 import tensorflow as tf
 
-from cha_tf import streaming
-
 __all__ = ["VARIANTS", "LITERT_IMPLEMENTATIONS", "LiteRTModel", "convert", "export_litert",
            "litert_model"]
 
@@ -91,11 +89,9 @@ def _functions(model, stats, dataset):
                            input_signature=[seed])
     functions = {"forecast": forecast.get_concrete_function()}
     if model.encoder_type == "chm":
-        def stream(frame, *state):
-            prediction, state = module.stream_raw(frame, dict(zip(streaming.STATE_NAMES, state)))
-            return dict(state, prediction=prediction)
         functions["stream"] = tf.function(
-            stream, input_signature=module.stream_specs(batch=1)).get_concrete_function()
+            module.stream_outputs, input_signature=module.stream_specs(batch=1)
+        ).get_concrete_function()
     return functions, module
 
 
@@ -109,9 +105,11 @@ def export_litert(model, stats, dataset, export_base, version=None, extra_metada
         raise ValueError(f"--litert_variants must be some of {', '.join(VARIANTS)}, got "
                          f"{','.join(variants)}")
     meta = build_metadata(model, stats, dataset, dict(extra_metadata or {}, format="litert"))
-    functions, module = _functions(model, stats, dataset)
+    # ``_module`` holds the copy whose variables the functions read: alive until
+    # this function returns, after the conversions.
+    functions, _module = _functions(model, stats, dataset)
 
-    def write(out, module_alive=module):
+    def write(out):
         meta["files"] = {}
         for variant in variants:
             for kind, function in functions.items():
@@ -128,7 +126,6 @@ def export_litert(model, stats, dataset, export_base, version=None, extra_metada
                     progress(f"  {name}: {len(blob) / 1e6:.1f} MB")
         with open(os.path.join(out, METADATA_FILE), "w") as f:
             json.dump(meta, f, indent=1)
-        del module_alive
 
     return write_version(export_base, version, write)
 

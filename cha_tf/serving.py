@@ -111,10 +111,13 @@ class ServingModule(tf.Module):
         interpreter checks shapes; ``cha_tf.litert`` checks values)."""
         return self.restore(self._forward(self.normalize(seed)))
 
-    def stream_raw(self, frame, state):
-        """``stream_step`` without its input checks: ``(raw prediction, next state)``."""
-        prediction, state = streaming.stream_step(self.model, self.normalize(frame), state)
-        return self.restore(prediction), state
+    def stream_outputs(self, frame, *state):
+        """``stream_step`` without its input checks: the raw frame and the state in
+        ``STATE_NAMES`` order -> ``{"prediction": raw forecast, **next state}`` (the
+        SavedModel signature, the LiteRT graph and the Keras backend alike)."""
+        prediction, state = streaming.stream_step(
+            self.model, self.normalize(frame), dict(zip(streaming.STATE_NAMES, state)))
+        return dict(state, prediction=self.restore(prediction))
 
     def stream_specs(self, batch=None):
         """Input specs of ``stream_step``: the raw frame, then the state."""
@@ -127,9 +130,7 @@ class ServingModule(tf.Module):
         return {"prediction": self.forecast_raw(self._check(seed, "seed", self.num_raw_dims))}
 
     def _stream_step(self, frame, *state):
-        frame = self._check_frame(frame)
-        prediction, state = self.stream_raw(frame, dict(zip(streaming.STATE_NAMES, state)))
-        return dict(state, prediction=prediction)
+        return self.stream_outputs(self._check_frame(frame), *state)
 
     def _check_frame(self, frame):
         shape = tf.shape(frame)

@@ -33,8 +33,6 @@ _REALTIME = flags.DEFINE_bool("realtime", True, "Pace the frames at the recordin
 _THREADS = flags.DEFINE_integer("threads", None, "LiteRT threads (default: all cores).")
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the latencies here.")
 
-DEADLINE_MS = 40.0
-
 
 def replay(forecaster, frames, fps, realtime=True):
     """Push ``frames`` at ``fps``; the latency (s) of each push that forecast."""
@@ -55,6 +53,7 @@ def main(argv):
     import numpy as np
 
     import cha_tf
+    from cha_tf.forecaster import DEADLINE_MS
     from data_utils import clips
     from data_utils.io import DataError
     if len(argv) > 1:
