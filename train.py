@@ -13,6 +13,7 @@ from absl import app, flags
 from cha_tf import cli
 from cha_tf.choices import DISTANCES, LR_SCHEDULES, PRECISIONS, ROLLOUTS, STRATEGIES
 from data_utils.datasets import DATASETS
+from data_utils.normalization import STATS_WEIGHTINGS
 from data_utils.windows import PROTOCOLS
 
 FLAGS = flags.FLAGS
@@ -39,6 +40,12 @@ _ITERATIONS = flags.DEFINE_integer("iterations", 20000, "Total training steps.")
 _ETA = flags.DEFINE_float("eta", 0.9, "D-loss decay eta of Eq. 11 (paper: 0.9).")
 _L2 = flags.DEFINE_float("l2", 1e-5, "Weight lambda of the L2 term of Eq. 10 (paper: no value).")
 _DROPOUT = flags.DEFINE_float("dropout", 0.2, "Drop rate after each H level (paper keep 0.8).")
+_FC_DROPOUT = flags.DEFINE_float(
+    "fc_dropout", None, "Drop rate after the last H level, before each encoder's fully connected "
+    "layer (default: --dropout); CNNHD's CMU model drops 0.5 there.")
+_DECODER_DROPOUT = flags.DEFINE_float(
+    "decoder_dropout", 0.0, "Drop rate after the decoder's hidden layer (0: none, the paper's); "
+    "CNNHD's CMU model drops 0.5 there.")
 _WEIGHT_DECAY = flags.DEFINE_float(
     "weight_decay", 0.0, "Decoupled weight decay of the kernels (AdamW: each step, w -= lr * "
     "weight_decay * w, besides --l2's Eq. 10 term); 0 = plain Adam, the paper's.")
@@ -54,6 +61,11 @@ _TRAIN_PHASES = flags.DEFINE_integer(
     "train_phases", 1, "25 Hz subsamplings of each 50 Hz training recording that train: 1 = "
     "frames 0, 2, 4, ... (the paper's); 2 = also frames 1, 3, 5, ... (twice the training "
     "windows). Statistics, test and validation windows are the same for both.")
+_STATS_WEIGHTING = flags.DEFINE_enum(
+    "stats_weighting", "frame", list(STATS_WEIGHTINGS), "How the normalisation statistics "
+    "weight the training frames: frame = each frame once (the paper's); file = each file's "
+    "frames as much as any other file's (a long file, e.g. CMU basketball_signal, no longer "
+    "dominates).")
 _ACTIONS = flags.DEFINE_string("actions", "all", "'all' or a comma list of actions to train on.")
 _SEED = flags.DEFINE_integer("seed", 0, "Seed of initialisation, dropout and the window sampler.")
 _CHECKPOINT_EVERY = flags.DEFINE_integer("checkpoint_every", 100, "Steps between checkpoints.")

@@ -4,6 +4,7 @@
       [--only=matmul,train,latency,bandwidth,memory,frozen,inference]
       [--precisions=float32,mixed_bfloat16] [--inference_sets=fused/fused/fused,...]
       [--batches=16,64] [--threads=N] [--inter_op_threads=N] [--thread_settings=0:1,1:2]
+      [--model_config='{"filters": [4, 8, 8], "horizon": 3}']
 
 Everything is measured in one run on the same machine, so the ratios printed are
 comparable even when the machine is shared; absolute figures are not. The
@@ -61,6 +62,10 @@ _THREADS = flags.DEFINE_integer("threads", 0, "Intra-op threads (0: automatic, a
 _INTER_OP_THREADS = flags.DEFINE_integer(
     "inter_op_threads", -1, "Inter-op threads (-1: automatic, as --threads; 0: TensorFlow's "
     "default).")
+_MODEL_CONFIG = flags.DEFINE_string(
+    "model_config", "{}", "The timed CHA's keyword arguments as a JSON object, e.g. "
+    "'{\"filters\": [4, 8, 8], \"horizon\": 3}' (default: the paper's model). Applies to "
+    "train, latency, frozen and inference; the FLOP fractions count that model's work.")
 _THREAD_SETTINGS = flags.DEFINE_list(
     "thread_settings", [],
     "Compare thread settings, each 'INTRA:INTER' (as --threads:--inter_op_threads), e.g. "
@@ -180,20 +185,54 @@ def latency_floor(matmul_flops=None):
     return out
 
 
-def train_throughput(encoder_type, batch, steps, precision="float32"):
-    """Samples per second of the paper's training step (D-loss + L2, Adam)."""
+def parse_model_config(text):
+    """``--model_config`` -> ``CHA`` keyword arguments, checked by building the model's
+    configuration once (an unknown name or bad value is a ``UsageError``)."""
+    try:
+        config = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise app.UsageError(f"--model_config: not JSON ({e}): {text!r}") from None
+    if not isinstance(config, dict):
+        raise app.UsageError(f"--model_config: expected a JSON object, got {text!r}")
+    if "skeleton" in config or "used_dims" in config:
+        raise app.UsageError("--model_config: the timed model is H3.6M's (54 dims); "
+                             "skeleton and used_dims cannot be chosen")
+    from cha_tf.model import CHA
+    try:
+        CHA(**config)
+    except (TypeError, ValueError) as e:
+        raise app.UsageError(f"--model_config: {e}") from None
+    return config
+
+
+def train_flops_per_sample(model_config=None):
+    """FLOPs of one training sample: 3x the forward pass's exact multiply-adds, 2 each."""
+    from cha_tf.complexity import forecast_macs
+    config = model_config or {}
+    sizes = {k: config[k] for k in ("filters", "feature_units", "decoder_units", "horizon",
+                                    "encoder_type") if k in config}
+    if "short_window" in config:
+        sizes["window"] = config["short_window"]
+    if "observed_frames" in config:
+        sizes["observed"] = config["observed_frames"]
+    return 3 * 2 * forecast_macs("h36m", **sizes)
+
+
+def train_throughput(encoder_type, batch, steps, precision="float32", model_config=None):
+    """Samples per second of the paper's training step (D-loss + L2, Adam);
+    ``model_config``: further ``CHA`` keyword arguments (the paper's model by default)."""
     import keras
     import numpy as np
     import tensorflow as tf
 
     from cha_tf.model import CHA
     keras.utils.set_random_seed(0)
-    model = CHA(encoder_type=encoder_type, precision=precision)
-    model.build((None, 50, 54))
+    model = CHA(**dict(model_config or {}, encoder_type=encoder_type, precision=precision))
+    model.build((None, model.observed_frames, 54))
     opt = keras.optimizers.Adam(5e-5)
     rng = np.random.RandomState(0)
-    x = tf.constant(rng.normal(size=(batch, 50, 54)).astype("float32"))
-    y = tf.constant(rng.normal(size=(batch, 25, 54)).astype("float32"))
+    x = tf.constant(rng.normal(size=(batch, model.observed_frames, 54)).astype("float32"))
+    y = tf.constant(rng.normal(size=(batch, model.horizon, 54)).astype("float32"))
 
     @tf.function
     def step():
@@ -212,11 +251,12 @@ def train_throughput(encoder_type, batch, steps, precision="float32"):
     return batch * steps / (time.perf_counter() - t)
 
 
-def latency(runs, precisions, matmul_flops=None, rounds=5):
-    """The batch-1 forecast's floors, its pieces and the interleaved timings."""
+def latency(runs, precisions, matmul_flops=None, rounds=5, model_config=None):
+    """The batch-1 forecast's floors (the paper's model), its pieces and the
+    interleaved timings (of ``model_config``'s model)."""
     out = latency_floor(matmul_flops)
     out.update(latency_breakdown())
-    out.update(forecast_latency(runs, precisions, rounds))
+    out.update(forecast_latency(runs, precisions, rounds, model_config))
     return out
 
 
@@ -362,7 +402,7 @@ def latency_breakdown(runs=20, chain=24):
     return out
 
 
-def frozen_latency(runs, precisions, implementations=("fused", "per_node")):
+def frozen_latency(runs, precisions, implementations=("fused", "per_node"), model_config=None):
     """Batch-1 forecast with the weights frozen into the graph as constants.
 
     oneDNN keeps the reordered (packed) weights of a constant-weight fused
@@ -371,6 +411,7 @@ def frozen_latency(runs, precisions, implementations=("fused", "per_node")):
     levels, the same forecast as a ``tf.function`` reading variables, as that
     function frozen (``convert_variables_to_constants_v2``) and XLA-compiled,
     and the largest difference of the frozen forecast from the Keras call.
+    ``model_config``: further ``CHA`` keyword arguments (the paper's model by default).
     """
     import numpy as np
     import tensorflow as tf
@@ -382,7 +423,7 @@ def frozen_latency(runs, precisions, implementations=("fused", "per_node")):
     out = {}
     for precision in precisions:
         for impl in implementations:
-            model = CHA(precision=precision)
+            model = CHA(**dict(model_config or {}, precision=precision))
             model.build((None, 50, 54))
             for encoder in (model.long_encoder, model.short_encoder):
                 for level in encoder.levels:
@@ -401,7 +442,7 @@ def frozen_latency(runs, precisions, implementations=("fused", "per_node")):
     return out
 
 
-def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2):
+def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2, model_config=None):
     """Forecast time per set of inference implementations, interleaved.
 
     One fp32 CHA per set (same weights; ``sets`` from ``parse_inference_sets``:
@@ -409,7 +450,8 @@ def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2):
     XLA-compiled one; the timed calls (batch 1, and batch 64 for throughput)
     alternate between the sets in ``rounds`` rounds, so a shared machine's
     drift falls on every set alike. Medians over all rounds, and the largest
-    difference of each set's forecast from the first set's.
+    difference of each set's forecast from the first set's. ``model_config``:
+    further ``CHA`` keyword arguments (the paper's model by default).
     """
     import keras
     import numpy as np
@@ -423,7 +465,8 @@ def inference_implementations_ab(sets, rounds=8, runs_b1=5, runs_b64=2):
     for spec in sets:
         levels, reuse = spec
         keras.utils.set_random_seed(0)
-        model = CHA(inference_implementations=levels, reuse_convolutions=reuse)
+        model = CHA(**dict(model_config or {}, inference_implementations=levels,
+                           reuse_convolutions=reuse))
         model.build((None, 50, 54))
         for mode in ("tf_function", "xla"):
             fns[spec, mode] = tf.function(lambda x, m=model: m(x, training=False),
@@ -542,7 +585,8 @@ def compare_thread_settings(settings, only):
                    f"--train_steps={_TRAIN_STEPS.value}", f"--latency_runs={_LATENCY_RUNS.value}",
                    f"--latency_rounds={_LATENCY_ROUNDS.value}",
                    f"--precisions={','.join(_PRECISIONS.value)}",
-                   f"--batches={','.join(_BATCHES.value)}", f"--skip_cem={_SKIP_CEM.value}"]
+                   f"--batches={','.join(_BATCHES.value)}", f"--skip_cem={_SKIP_CEM.value}",
+                   f"--model_config={_MODEL_CONFIG.value}"]
             print(f"-- threads {intra}:{inter}", flush=True)
             proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             if proc.returncode:
@@ -584,10 +628,10 @@ def main(argv):
             raise app.UsageError(f"--{holder.name} must be >= 1, got {holder.value}")
     settings = parse_thread_settings(_THREAD_SETTINGS.value)
     if settings:
+        parse_model_config(_MODEL_CONFIG.value)  # a bad one fails before any child starts
         return main_thread_settings(settings)
     import tensorflow as tf
 
-    from cha_tf.complexity import forecast_macs
     from cha_tf.runtime import set_threads
     # Batch-1 latency is benchmarks/latency.py's (one child process per graph):
     # --only=latency here builds every SavedModel in this one process, and a
@@ -596,9 +640,12 @@ def main(argv):
     # Automatic threads follow the training setting when training is timed.
     workload = "training" if "train" in only else "inference"
     intra_op, inter_op = set_threads(_THREADS.value, _INTER_OP_THREADS.value, workload)
+    # After set_threads: building the model to check the config starts TensorFlow's pools.
+    model_config = parse_model_config(_MODEL_CONFIG.value)
     result = {"machine": machine_record(tf),
               "flags": {"train_steps": _TRAIN_STEPS.value, "precisions": _PRECISIONS.value,
-                        "threads": intra_op, "inter_op_threads": inter_op}}
+                        "threads": intra_op, "inter_op_threads": inter_op,
+                        "model_config": model_config}}
     print(describe_machine(result["machine"]), flush=True)
     # With the training pools (one thread per op on small machines) a product
     # here would run on one core: the machine's rate then comes from child
@@ -620,22 +667,23 @@ def main(argv):
             tag = "" if precision == "float32" else "_bf16"
             for batch in map(int, _BATCHES.value):
                 n = steps if batch <= 16 else max(2, steps // 2)
-                train[f"cha{tag}_b{batch}"] = train_throughput("chm", batch, n, precision)
+                train[f"cha{tag}_b{batch}"] = train_throughput("chm", batch, n, precision,
+                                                               model_config)
                 print(f"cha{tag}_b{batch}: {train[f'cha{tag}_b{batch}']:.2f} samples/s",
                       flush=True)
         if not _SKIP_CEM.value:
             if "cha_b16" not in train:
                 raise app.UsageError("the CHA/CEM ratio needs float32 in --precisions and 16 in "
                                      "--batches (or pass --skip_cem)")
-            train["cem_b16"] = train_throughput("cem", 16, max(2, steps // 2))
+            train["cem_b16"] = train_throughput("cem", 16, max(2, steps // 2),
+                                                model_config=model_config)
             print(f"cem_b16: {train['cem_b16']:.2f} samples/s", flush=True)
             train["cha_over_cem_b16"] = train["cha_b16"] / train["cem_b16"]
         for batch in map(int, _BATCHES.value):
             if f"cha_bf16_b{batch}" in train and f"cha_b{batch}" in train:
                 train[f"bf16_over_fp32_b{batch}"] = (train[f"cha_bf16_b{batch}"]
                                                      / train[f"cha_b{batch}"])
-        flops_per_sample = 3 * 2 * forecast_macs("h36m")
-        train["cha_train_flops_per_sample"] = flops_per_sample
+        train["cha_train_flops_per_sample"] = train_flops_per_sample(model_config)
         if matmul_in_children:
             result["matmul_flops_after"] = all_core_matmul_rates()
             result["matmul_flops"] = better_rates(result["matmul_flops_before"],
@@ -654,16 +702,18 @@ def main(argv):
             print(f"{k}: {v:.1f}", flush=True)
     if "latency" in only:
         result["latency"] = latency(_LATENCY_RUNS.value, _PRECISIONS.value,
-                                    result.get("matmul_flops"), _LATENCY_ROUNDS.value)
+                                    result.get("matmul_flops"), _LATENCY_ROUNDS.value,
+                                    model_config)
         for k, v in result["latency"].items():
             print(f"{k}: {v:.4g}", flush=True)
     if "frozen" in only:
-        result["frozen"] = frozen_latency(_LATENCY_RUNS.value, _PRECISIONS.value)
+        result["frozen"] = frozen_latency(_LATENCY_RUNS.value, _PRECISIONS.value,
+                                          model_config=model_config)
         for k, v in result["frozen"].items():
             print(f"{k}: {v:.3g}", flush=True)
     if "inference" in only:
         result["inference_implementations"] = inference_implementations_ab(
-            inference_sets, rounds=_INFERENCE_ROUNDS.value)
+            inference_sets, rounds=_INFERENCE_ROUNDS.value, model_config=model_config)
         for k, v in result["inference_implementations"].items():
             print(f"{k}: {v:.3g}", flush=True)
     if "memory" in only:

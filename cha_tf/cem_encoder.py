@@ -21,23 +21,28 @@ class ConvEncoder2D(keras.layers.Layer):
       filters: filters of the three convolutions.
       kernel_size: 2D kernel (frames, dims).
       units: output feature size.
-      dropout, negative_slope: as in the CHA encoder.
+      dropout, negative_slope, fc_dropout: as in the CHA encoder (``fc_dropout``:
+        the last convolution's drop rate, before the FC; None: ``dropout``).
     """
 
     def __init__(self, filters=(64, 128, 256), kernel_size=(2, 7), units=256, dropout=0.2,
-                 negative_slope=0.2, feature_activation="leaky_relu", **kwargs):
+                 negative_slope=0.2, feature_activation="leaky_relu", fc_dropout=None,
+                 **kwargs):
         super().__init__(**kwargs)
         self.filters = tuple(int(f) for f in filters)
         self.kernel_size = tuple(int(k) for k in kernel_size)
         self.units = int(units)
         self.dropout = float(dropout)
+        self.fc_dropout = None if fc_dropout is None else float(fc_dropout)
         self.negative_slope = float(negative_slope)
         self.feature_activation = feature_activation
         policy = self.dtype_policy
         self.convs = [keras.layers.Conv2D(f, self.kernel_size, padding="same", name=f"conv{i + 1}",
                                           dtype=policy)
                       for i, f in enumerate(self.filters)]
-        self.dropouts = [keras.layers.Dropout(self.dropout, dtype=policy) for _ in self.filters]
+        rates = [self.dropout] * (len(self.filters) - 1) + [
+            self.dropout if self.fc_dropout is None else self.fc_dropout]
+        self.dropouts = [keras.layers.Dropout(rate, dtype=policy) for rate in rates]
         self.feature = keras.layers.Dense(self.units, name="feature", dtype=policy)
 
     def build(self, input_shape):
@@ -64,6 +69,7 @@ class ConvEncoder2D(keras.layers.Layer):
         config = super().get_config()
         config.update({"filters": list(self.filters), "kernel_size": list(self.kernel_size),
                        "units": self.units, "dropout": self.dropout,
+                       "fc_dropout": self.fc_dropout,
                        "negative_slope": self.negative_slope,
                        "feature_activation": self.feature_activation})
         return config

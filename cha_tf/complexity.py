@@ -87,14 +87,16 @@ def forecast_mult_adds(skeleton="h36m", observed=50, window=20, horizon=25):
     return long_enc + horizon * (short_enc + decoder)
 
 
-def encoder_macs(encoder_type, skeleton, frames, positions=None):
+def encoder_macs(encoder_type, skeleton, frames, positions=None, filters=(64, 256, 320),
+                 units=256):
     """Exact multiply-adds of one encoder over ``frames`` (``positions``: per H level,
-    how many output frames are computed; all of them by default)."""
+    how many output frames are computed; all of them by default). ``filters`` and
+    ``units``: the CHM encoder's H level widths and output features."""
     d = len(get_skeleton(skeleton).used_dims)
     if encoder_type == "cem":
         return sum(l["params"] * (frames * d if l["name"] != "FC" else 1)
                    for l in cem_layers(d, frames))
-    layers = chm_layers(skeleton, frames=frames)
+    layers = chm_layers(skeleton, frames=frames, filters=filters, units=units)
     positions = positions or (frames,) * 3
     return (sum(l["params"] * p for l, p in zip(layers[:3], positions)) + layers[3]["params"])
 
@@ -113,7 +115,8 @@ def slide_recompute_spans(kernel=5, levels=3):
 
 
 def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, horizon=25,
-                  kernel=5, reuse_convolutions=False):
+                  kernel=5, reuse_convolutions=False, filters=(64, 256, 320), feature_units=256,
+                  decoder_units=256):
     """Exact multiply-adds of one CHA forecast as the Keras model computes it.
 
     Unlike the paper's Eq. 12 count (its bias and addition terms), this is the
@@ -121,16 +124,19 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     basis of a FLOP/s figure (2 FLOPs each). With ``reuse_convolutions`` the
     short encoder's steps after the first compute only the positions
     ``HierarchicalEncoder.slide_window`` recomputes: 2 * max(a, b) per level.
+    ``filters``, ``feature_units``, ``decoder_units``: the model's widths (``CHA``'s
+    arguments; the paper's by default).
     """
     d = len(get_skeleton(skeleton).used_dims)
-    decoder = 2 * 256 * 256 + 256 * d
-    long_enc = encoder_macs(encoder_type, skeleton, observed)
-    short_enc = encoder_macs(encoder_type, skeleton, window)
+    decoder = 2 * feature_units * decoder_units + decoder_units * d
+    widths = {"filters": tuple(filters), "units": feature_units}
+    long_enc = encoder_macs(encoder_type, skeleton, observed, **widths)
+    short_enc = encoder_macs(encoder_type, skeleton, window, **widths)
     if not (reuse_convolutions and encoder_type == "chm"):
         return long_enc + horizon * (short_enc + decoder)
     positions = [window if a + b >= window else 2 * max(a, b)
                  for a, b in slide_recompute_spans(kernel)]
-    slid = encoder_macs("chm", skeleton, window, positions)
+    slid = encoder_macs("chm", skeleton, window, positions, **widths)
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 
 

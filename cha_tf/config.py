@@ -19,6 +19,7 @@ import os
 
 from cha_tf.choices import DISTANCES, LR_SCHEDULES, PRECISIONS, ROLLOUTS, STRATEGIES
 from data_utils.datasets import DATASETS, TRAIN_PHASES
+from data_utils.normalization import STATS_WEIGHTINGS
 from data_utils.windows import PROTOCOLS
 
 __all__ = ["ConfigError", "DataConfig", "ModelConfig", "OptimizationConfig", "RuntimeConfig",
@@ -39,6 +40,7 @@ class DataConfig:
     validation: str = None
     validation_protocol: str = None
     train_phases: int = 1
+    stats_weighting: str = "frame"
     cache_dir: str = None
     synthetic_seed: int = 0
 
@@ -52,6 +54,8 @@ class ModelConfig:
     rollout: str = "unrolled"
     precision: str = "float32"
     dropout: float = 0.2
+    fc_dropout: float = None
+    decoder_dropout: float = 0.0
     eta: float = 0.9
     l2: float = 1e-5
     distance: str = "l2"
@@ -61,7 +65,8 @@ class ModelConfig:
         return dict(skeleton=skeleton, used_dims=list(used_dims), short_window=self.short_window,
                     filters=tuple(self.filters), feature_units=self.feature_units,
                     decoder_units=self.decoder_units, rollout=self.rollout,
-                    precision=self.precision, dropout=self.dropout, eta=self.eta, l2=self.l2,
+                    precision=self.precision, dropout=self.dropout, fc_dropout=self.fc_dropout,
+                    decoder_dropout=self.decoder_dropout, eta=self.eta, l2=self.l2,
                     distance=self.distance)
 
 
@@ -110,7 +115,7 @@ _HINTS = {"threads": " (0: automatic)", "lr_decay_steps": " (0: --iterations)",
           "inter_op_threads": " (-1: automatic, 0: TensorFlow's default)"}
 _CHOICES = {"dataset": DATASETS, "protocol": PROTOCOLS, "rollout": ROLLOUTS,
             "precision": PRECISIONS, "distance": DISTANCES, "lr_schedule": LR_SCHEDULES,
-            "strategy": STRATEGIES}
+            "strategy": STRATEGIES, "stats_weighting": STATS_WEIGHTINGS}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,8 +198,10 @@ class TrainConfig:
             errors.append(f"--l2={m.l2} must be >= 0")
         if math.isfinite(o.weight_decay) and not o.weight_decay >= 0:
             errors.append(f"--weight_decay={o.weight_decay} must be >= 0")
-        if not 0 <= m.dropout < 1:
-            errors.append(f"--dropout={m.dropout} must be in [0, 1)")
+        for name in ("dropout", "fc_dropout", "decoder_dropout"):
+            value = getattr(m, name)
+            if value is not None and not 0 <= value < 1:
+                errors.append(f"--{name}={value} must be in [0, 1)")
         if self.data.train_phases not in TRAIN_PHASES:
             errors.append(f"--train_phases={self.data.train_phases} must be "
                           + " or ".join(map(str, TRAIN_PHASES)))

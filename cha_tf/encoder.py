@@ -29,6 +29,7 @@ class HierarchicalEncoder(keras.layers.Layer):
       filters: (H1, H2, H3) filters per node, the paper's (64, 256, 320).
       units: size of the output feature (256).
       kernel_size, dropout, negative_slope: as in ``HierarchicalConv1D``.
+      fc_dropout: H3's drop rate, before the output FC (None: ``dropout``).
       feature_activation: activation of the output FC ("leaky_relu" or None).
       implementations, inference_implementations: per level,
         ``HierarchicalConv1D``'s implementation in training and at inference;
@@ -62,7 +63,8 @@ class HierarchicalEncoder(keras.layers.Layer):
                  kernel_size=5, dropout=0.2, negative_slope=0.2,
                  feature_activation="leaky_relu",
                  implementations=("im2col", "im2col", "im2col"),
-                 inference_implementations=("fused", "im2col", "im2col"), **kwargs):
+                 inference_implementations=("fused", "im2col", "im2col"), fc_dropout=None,
+                 **kwargs):
         super().__init__(**kwargs)
         self.h1_inputs = [list(map(int, g)) for g in h1_inputs]
         self.h2_inputs = [list(map(int, g)) for g in h2_inputs]
@@ -73,6 +75,7 @@ class HierarchicalEncoder(keras.layers.Layer):
         self.units = int(units)
         self.kernel_size = int(kernel_size)
         self.dropout = float(dropout)
+        self.fc_dropout = None if fc_dropout is None else float(fc_dropout)
         self.negative_slope = float(negative_slope)
         self.feature_activation = feature_activation
         self.implementations = tuple(implementations)
@@ -82,18 +85,21 @@ class HierarchicalEncoder(keras.layers.Layer):
             if len(value) != 3 or set(value) - set(IMPLEMENTATIONS):
                 raise ValueError(f"{name} must be 3 of {IMPLEMENTATIONS} (H1, H2, H3), "
                                  f"got {list(value)}")
-        common = dict(kernel_size=self.kernel_size, dropout=self.dropout,
-                      negative_slope=self.negative_slope, dtype=self.dtype_policy)
+        common = dict(kernel_size=self.kernel_size, negative_slope=self.negative_slope,
+                      dtype=self.dtype_policy)
+        last_dropout = self.dropout if self.fc_dropout is None else self.fc_dropout
         impl, infer = self.implementations, self.inference_implementations
         self.h1 = HierarchicalConv1D(self.h1_inputs, self.filters[0], name="h1",
                                      implementation=impl[0], inference_implementation=infer[0],
-                                     **common)
+                                     dropout=self.dropout, **common)
         self.h2 = HierarchicalConv1D(channel_groups(self.h2_inputs, self.filters[0]),
                                      self.filters[1], name="h2", implementation=impl[1],
-                                     inference_implementation=infer[1], **common)
+                                     inference_implementation=infer[1], dropout=self.dropout,
+                                     **common)
         self.h3 = HierarchicalConv1D(channel_groups(self.h3_inputs, self.filters[1]),
                                      self.filters[2], name="h3", implementation=impl[2],
-                                     inference_implementation=infer[2], **common)
+                                     inference_implementation=infer[2], dropout=last_dropout,
+                                     **common)
         self.feature = keras.layers.Dense(self.units, name="feature", dtype=self.dtype_policy)
 
     def build(self, input_shape):
@@ -193,7 +199,7 @@ class HierarchicalEncoder(keras.layers.Layer):
             "h1_inputs": self.h1_inputs, "h2_inputs": self.h2_inputs,
             "h3_inputs": self.h3_inputs, "filters": list(self.filters), "units": self.units,
             "kernel_size": self.kernel_size, "dropout": self.dropout,
-            "negative_slope": self.negative_slope,
+            "fc_dropout": self.fc_dropout, "negative_slope": self.negative_slope,
             "feature_activation": self.feature_activation,
             "implementations": list(self.implementations),
             "inference_implementations": list(self.inference_implementations),

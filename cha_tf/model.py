@@ -38,6 +38,10 @@ class CHA(keras.Model):
       decoder_units: hidden size of the decoder (256).
       kernel_size: temporal kernel (5).
       dropout: drop rate after each H level (0.2; the paper's 0.8 is keep prob).
+      fc_dropout: drop rate after the last H level, before each encoder's FC
+        (None: ``dropout``); CNNHD's CMU model drops 0.5 there.
+      decoder_dropout: drop rate after the decoder's hidden layer (0: none, the
+        paper's); CNNHD's CMU model drops 0.5 there.
       negative_slope: LeakyReLU slope (0.2).
       eta: D-loss decay (0.9), Eq. 11.
       l2: weight of the L2 term, Eq. 10 (the paper gives no value).
@@ -72,7 +76,7 @@ class CHA(keras.Model):
                  kernel_size=5, dropout=0.2, negative_slope=0.2, eta=0.9, l2=1e-5,
                  distance="l2", encoder_type="chm", rollout="unrolled", reuse_convolutions=True,
                  precision="float32", implementations=None, inference_implementations=None,
-                 **kwargs):
+                 fc_dropout=None, decoder_dropout=0.0, **kwargs):
         # The model's own computations (buffer, residual sums) are float32 even
         # under a global mixed policy; `precision` sets its sub-layers' policy.
         kwargs.pop("dtype", None)
@@ -80,11 +84,32 @@ class CHA(keras.Model):
         if precision not in PRECISIONS:
             raise ValueError(
                 f"precision must be 'float32' or 'mixed_bfloat16', got {precision!r}")
-        self.precision = precision
+        if rollout not in ROLLOUTS:
+            raise ValueError(f"rollout must be 'loop' or 'unrolled', got {rollout!r}")
+        if encoder_type not in ("chm", "cem"):
+            raise ValueError(f"encoder_type must be 'chm' or 'cem', got {encoder_type!r}")
+        self.precision, self.rollout, self.encoder_type = precision, rollout, encoder_type
         self.reuse_convolutions = bool(reuse_convolutions)
         sk = get_skeleton(skeleton)
         self.skeleton = skeleton
         self.used_dims = [int(d) for d in (sk.used_dims if used_dims is None else used_dims)]
+        self.num_dims = len(self.used_dims)
+        self._set_lengths(observed_frames, short_window, horizon)
+        self.filters = tuple(int(f) for f in filters)
+        self.feature_units = int(feature_units)
+        self.decoder_units = int(decoder_units)
+        self.kernel_size = int(kernel_size)
+        self._set_dropouts(dropout, fc_dropout, decoder_dropout)
+        self.negative_slope = float(negative_slope)
+        self.eta = float(eta)
+        self.l2 = float(l2)
+        self.distance = distance
+        self.implementations = None if implementations is None else list(implementations)
+        self.inference_implementations = (None if inference_implementations is None
+                                          else list(inference_implementations))
+        self._make_layers(sk)
+
+    def _set_lengths(self, observed_frames, short_window, horizon):
         self.observed_frames = int(observed_frames)
         self.short_window = int(short_window)
         self.horizon = int(horizon)
@@ -94,54 +119,58 @@ class CHA(keras.Model):
                 f"got {short_window}")
         if self.horizon < 1:
             raise ValueError(f"horizon must be positive, got {horizon}")
-        self.filters = tuple(int(f) for f in filters)
-        self.feature_units = int(feature_units)
-        self.decoder_units = int(decoder_units)
-        self.kernel_size = int(kernel_size)
-        self.dropout = float(dropout)
-        self.negative_slope = float(negative_slope)
-        self.eta = float(eta)
-        self.l2 = float(l2)
-        self.distance = distance
-        self.encoder_type = encoder_type
-        if rollout not in ROLLOUTS:
-            raise ValueError(f"rollout must be 'loop' or 'unrolled', got {rollout!r}")
-        self.rollout = rollout
-        self.num_dims = len(self.used_dims)
 
-        self.implementations = None if implementations is None else list(implementations)
-        self.inference_implementations = (None if inference_implementations is None
-                                          else list(inference_implementations))
+    def _set_dropouts(self, dropout, fc_dropout, decoder_dropout):
+        """Drop rates: after each H level (``dropout``), after the last one, before
+        the encoders' FC (``fc_dropout``, default ``dropout``), and after the
+        decoder's hidden layer (``decoder_dropout``): CNNHD's CMU model drops 0.5
+        at the last two, 0.2 elsewhere."""
+        self.dropout = float(dropout)
+        self.fc_dropout = None if fc_dropout is None else float(fc_dropout)
+        self.decoder_dropout = float(decoder_dropout)
+        for name in ("dropout", "fc_dropout", "decoder_dropout"):
+            value = getattr(self, name)
+            if value is not None and not 0 <= value < 1:
+                raise ValueError(f"{name} must be in [0, 1), got {value}")
+
+    @property
+    def encoder_dropouts(self):
+        """``(dropout, fc_dropout)`` as the encoders apply them."""
+        return self.dropout, self.dropout if self.fc_dropout is None else self.fc_dropout
+
+    def _make_layers(self, sk):
         # Validated by HierarchicalEncoder, which they are passed to.
         chosen = {k: v for k, v in (("implementations", self.implementations),
                                     ("inference_implementations",
                                      self.inference_implementations)) if v is not None}
-        if chosen and encoder_type != "chm":
-            raise ValueError(f"{', '.join(chosen)} choose the H levels' implementations of the "
-                             f"'chm' encoder; encoder_type={encoder_type!r} has none")
-        if encoder_type == "chm":
+        dropout, fc_dropout = self.encoder_dropouts
+        common = dict(units=self.feature_units, dropout=dropout, fc_dropout=fc_dropout,
+                      negative_slope=self.negative_slope, dtype=self.precision)
+        if self.encoder_type == "chm":
             h = build_hierarchy(sk, self.used_dims)
             self.hierarchy = h
 
             def make(name):
                 return HierarchicalEncoder(
                     h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=self.filters,
-                    units=self.feature_units, kernel_size=self.kernel_size,
-                    dropout=self.dropout, negative_slope=self.negative_slope, name=name,
-                    dtype=precision, **chosen)
-        elif encoder_type == "cem":
-            def make(name):
-                return ConvEncoder2D(units=self.feature_units, dropout=self.dropout,
-                                     negative_slope=self.negative_slope, name=name,
-                                     dtype=precision)
+                    kernel_size=self.kernel_size, name=name, **common, **chosen)
         else:
-            raise ValueError(f"encoder_type must be 'chm' or 'cem', got {encoder_type!r}")
+            if chosen:
+                raise ValueError(f"{', '.join(chosen)} choose the H levels' implementations of "
+                                 f"the 'chm' encoder; encoder_type='cem' has none")
+
+            def make(name):
+                return ConvEncoder2D(name=name, **common)
         self.long_encoder = make("long_encoder")
         self.short_encoder = make("short_encoder")
         self.decoder_hidden = keras.layers.Dense(self.decoder_units, name="decoder_hidden",
-                                                 dtype=precision)
+                                                 dtype=self.precision)
+        # No layer (and no RNG state in checkpoints) at the default rate 0.
+        self.decoder_dropout_layer = (
+            keras.layers.Dropout(self.decoder_dropout, name="decoder_dropout",
+                                 dtype=self.precision) if self.decoder_dropout > 0 else None)
         self.decoder_output = keras.layers.Dense(self.num_dims, name="decoder_output",
-                                                 dtype=precision)
+                                                 dtype=self.precision)
 
     def build(self, input_shape):
         self._check_shape(input_shape)
@@ -163,11 +192,13 @@ class CHA(keras.Model):
         """One step of Eq. 4/5: the frame after ``window``'s last frame."""
         kwargs = {} if prepared is None else {"prepared": prepared}
         short_feature = self.short_encoder(window, training=training, **kwargs)
-        return self._decode(long_feature, short_feature, window)
+        return self._decode(long_feature, short_feature, window, training)
 
-    def _decode(self, long_feature, short_feature, window):
+    def _decode(self, long_feature, short_feature, window, training=None):
         h = self.decoder_hidden(ops.concatenate([long_feature, short_feature], axis=-1))
         h = ops.leaky_relu(h, negative_slope=self.negative_slope)
+        if self.decoder_dropout_layer is not None:
+            h = self.decoder_dropout_layer(h, training=training)
         return window[:, -1, :] + ops.cast(self.decoder_output(h), window.dtype)
 
     def call(self, inputs, training=None):
@@ -179,7 +210,9 @@ class CHA(keras.Model):
         c = self.short_window
         buffer = ops.pad(inputs[:, -c:, :], [[0, 0], [0, self.horizon], [0, 0]])
         chm = self.encoder_type == "chm"
-        sliding = chm and self.reuse_convolutions and not (training and self.dropout > 0)
+        # The sliding rollout reuses outputs computed without dropout.
+        dropping = training and max(*self.encoder_dropouts, self.decoder_dropout) > 0
+        sliding = chm and self.reuse_convolutions and not dropping
         # The H levels' weights are prepared (cast / fused) once for all 25 steps.
         weights = (self.short_encoder.prepare_weights(training=bool(training) and not sliding)
                    if chm else None)
@@ -258,6 +291,7 @@ class CHA(keras.Model):
             "horizon": self.horizon, "filters": list(self.filters),
             "feature_units": self.feature_units, "decoder_units": self.decoder_units,
             "kernel_size": self.kernel_size, "dropout": self.dropout,
+            "fc_dropout": self.fc_dropout, "decoder_dropout": self.decoder_dropout,
             "negative_slope": self.negative_slope, "eta": self.eta, "l2": self.l2,
             "distance": self.distance, "encoder_type": self.encoder_type,
             "rollout": self.rollout, "reuse_convolutions": self.reuse_convolutions,

@@ -19,7 +19,7 @@ from data_utils.files import atomic_write
 
 __all__ = ["CONFIG_FILE", "STATS_FILE", "write_json_atomic", "read_run_config", "git_commit",
            "RESUME_KEYS", "lr_schedule_record", "validation_protocol", "train_phases",
-           "weight_decay", "resume_settings",
+           "weight_decay", "dropouts", "stats_weighting", "resume_settings",
            "BEST_VALIDATION", "validation_history", "best_validation_step", "resolve_checkpoint_spec",
            "evaluated_steps", "resolve_checkpoint_steps", "named_steps", "last_checkpoint",
            "record_path",
@@ -67,16 +67,35 @@ def weight_decay(flags):
     return float(flags.get("weight_decay") or 0.0)
 
 
+def stats_weighting(flags):
+    """A run's ``--stats_weighting`` from its flags (a dict); records written before
+    the flag existed read as ``frame``, the paper's. Compared on resume."""
+    return flags.get("stats_weighting") or "frame"
+
+
+def dropouts(flags):
+    """A run's ``(fc_dropout, decoder_dropout)`` from its flags (a dict), resolved:
+    ``--fc_dropout`` unset is ``--dropout``; records written before the flags
+    existed read as ``(--dropout, 0.0)``, the model they trained. Compared on
+    resume."""
+    fc = flags.get("fc_dropout")
+    return (float(flags.get("dropout") if fc is None else fc),
+            float(flags.get("decoder_dropout") or 0.0))
+
+
 def resume_settings(flags, lr_schedule=None):
     """What must match to resume into a run, from its flags (a dict): the
     ``RESUME_KEYS`` as recorded, plus the learning-rate schedule (``lr_schedule``,
     the record's stored one, else ``lr_schedule_record``), the validation
-    protocol, the training phases and the weight decay as the readers above give
-    them, so a record written before a flag existed reads as its default."""
+    protocol, the training phases, the weight decay, the dropouts and the
+    statistics' weighting as the readers above give them, so a record written
+    before a flag existed reads as its default."""
     settings = {k: flags.get(k) for k in RESUME_KEYS}
     settings.update(lr_schedule=lr_schedule or lr_schedule_record(flags),
                     validation_protocol=validation_protocol(flags),
                     train_phases=train_phases(flags), weight_decay=weight_decay(flags))
+    settings["fc_dropout"], settings["decoder_dropout"] = dropouts(flags)
+    settings["stats_weighting"] = stats_weighting(flags)
     return settings
 
 

@@ -111,7 +111,8 @@ def _load_data(config, stats):
     dataset = data_utils.load_dataset(
         d.dataset, d.data_dir, actions=d.actions, protocol=d.protocol, stats=stats,
         cache_dir=d.cache_dir, synthetic_seed=d.synthetic_seed, validation=d.validation,
-        validation_protocol=d.validation_protocol, train_phases=d.train_phases)
+        validation_protocol=d.validation_protocol, train_phases=d.train_phases,
+        stats_weighting=d.stats_weighting)
     phases = (f" ({dataset.train_phases} phases of {len(dataset.train_names)} files)"
               if dataset.train_phases > 1 else "")
     _say(f"loaded {len(dataset.train_sequences)} training sequences{phases}, "

@@ -5,7 +5,7 @@ import logging
 
 from data_utils import cmu, h36m
 from data_utils.io import DataError, MotionSource, read_motion
-from data_utils.normalization import NormStats, compute_stats
+from data_utils.normalization import STATS_WEIGHTINGS, NormStats, compute_stats
 from data_utils.skeletons import get_skeleton
 from data_utils.windows import TestWindows, num_windows
 
@@ -164,7 +164,7 @@ def _keep(action, made, windows, skipped):
 
 def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=None,
                  cache_dir=None, load_train=True, synthetic_seed=0, validation=None,
-                 validation_protocol=None, train_phases=1):
+                 validation_protocol=None, train_phases=1, stats_weighting="frame"):
     """Load a dataset: training sequences, statistics and test windows.
 
     Args:
@@ -191,13 +191,16 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
         Martinez et al. 2017); ``2``: also frames 1, 3, 5, ..., twice the
         training windows. Only training sequences change: the statistics, the
         test and the validation windows are the same for both.
+      stats_weighting: how computed statistics weight the training frames
+        (``data_utils.normalization.STATS_WEIGHTINGS``): ``"frame"`` (the
+        paper's) or ``"file"`` (every file alike); unused when ``stats`` is given.
 
     Raises:
       DataError: no expected file at the path, or a malformed file.
       ValueError: unknown dataset, action or protocol, or statistics that do
         not fit the data.
     """
-    _check_arguments(name, protocol, validation_protocol, train_phases)
+    _check_arguments(name, protocol, validation_protocol, train_phases, stats_weighting)
     validation_protocol = validation_protocol or protocol
     actions = parse_actions(actions, name) if isinstance(actions, (str, type(None))) else tuple(actions)
     holdout = parse_validation(validation, name)
@@ -223,7 +226,7 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
     if holdout is not None and not validation_raw:
         raise DataError(f"{source.path}: --validation={validation}: none of the held-out files "
                         f"found (looked for e.g. {files.TOP}/{validation_paths[0][1]})")
-    stats = _statistics(stats, train_raw, name, skeleton.num_dims)
+    stats = _statistics(stats, train_raw, name, skeleton.num_dims, stats_weighting)
 
     test, skipped, validation_windows, validation_skipped = _draw_windows(
         files, actions, test_raw, validation_raw, holdout, protocol, validation_protocol, stats)
@@ -245,8 +248,11 @@ def load_dataset(name, data_dir=None, actions="all", protocol="srnn8", stats=Non
         train_phases=train_phases)
 
 
-def _check_arguments(name, protocol, validation_protocol, train_phases):
+def _check_arguments(name, protocol, validation_protocol, train_phases, stats_weighting):
     """Unknown names fail before any file is read."""
+    if stats_weighting not in STATS_WEIGHTINGS:
+        raise ValueError(f"stats_weighting={stats_weighting!r}: expected one of "
+                         f"{', '.join(STATS_WEIGHTINGS)}")
     if name not in DATASETS:
         raise ValueError(f"unknown dataset {name!r}; expected one of {', '.join(DATASETS)}")
     num_windows(protocol)
@@ -271,10 +277,10 @@ def _draw_windows(files, actions, test_raw, validation_raw, holdout, protocol,
     return test, skipped, validation_windows, validation_skipped
 
 
-def _statistics(stats, train_raw, name, ncols):
+def _statistics(stats, train_raw, name, ncols, weighting="frame"):
     """``stats`` checked against the data, or computed from the training files."""
     if stats is None:
-        return compute_stats(list(train_raw.values()), name)
+        return compute_stats(list(train_raw.values()), name, weighting=weighting)
     if stats.num_raw_dims != ncols:
         raise ValueError(f"statistics have {stats.num_raw_dims} raw dims ({stats.dataset}); "
                          f"{name} data has {ncols}")

@@ -1,7 +1,7 @@
 """Training-set statistics, the used dims, and normalise / unnormalise.
 
 As in Martinez et al. 2017: mean and std per raw dim over every training frame
-at the full 50 Hz rate; dims with std < 1e-4 are dropped (54 remain for H3.6M,
+at the full 50 Hz rate (or, as an option, with every file weighted alike); dims with std < 1e-4 are dropped (54 remain for H3.6M,
 70 for CMU) and, on the way back, restored to their training mean.
 """
 
@@ -9,9 +9,12 @@ import json
 
 import numpy as np
 
-__all__ = ["NormStats", "compute_stats", "STD_THRESHOLD"]
+__all__ = ["NormStats", "compute_stats", "STD_THRESHOLD", "STATS_WEIGHTINGS"]
 
 STD_THRESHOLD = 1e-4
+# How training frames count in the statistics: each frame once (the paper's,
+# Martinez et al.'s), or each file's frames together as much as any other file's.
+STATS_WEIGHTINGS = ("frame", "file")
 
 
 class NormStats:
@@ -22,13 +25,15 @@ class NormStats:
       std: ``[D]`` training std per raw dim (dropped dims hold 1.0).
       used_dims: sorted raw dims kept by the model.
       dataset: name of the dataset the statistics belong to.
+      weighting: how they were computed (``STATS_WEIGHTINGS``).
     """
 
-    def __init__(self, mean, std, used_dims, dataset):
+    def __init__(self, mean, std, used_dims, dataset, weighting="frame"):
         self.mean = np.asarray(mean, dtype=np.float64)
         self.std = np.asarray(std, dtype=np.float64)
         self.used_dims = np.asarray(used_dims, dtype=np.int64)
         self.dataset = dataset
+        self.weighting = weighting
         if self.mean.shape != self.std.shape or self.mean.ndim != 1:
             raise ValueError(f"mean {self.mean.shape} and std {self.std.shape} must be equal [D]")
 
@@ -62,12 +67,18 @@ class NormStats:
         return out
 
     def to_dict(self):
-        return {"dataset": self.dataset, "mean": self.mean.tolist(),
-                "std": self.std.tolist(), "used_dims": self.used_dims.tolist()}
+        """The JSON record; ``weighting`` only where it is not the default, so the
+        records of frame-weighted statistics are as they always were."""
+        d = {"dataset": self.dataset, "mean": self.mean.tolist(),
+             "std": self.std.tolist(), "used_dims": self.used_dims.tolist()}
+        if self.weighting != "frame":
+            d["weighting"] = self.weighting
+        return d
 
     @classmethod
     def from_dict(cls, d):
-        return cls(d["mean"], d["std"], d["used_dims"], d["dataset"])
+        return cls(d["mean"], d["std"], d["used_dims"], d["dataset"],
+                   d.get("weighting", "frame"))
 
     def save(self, path):
         """Write JSON atomically (a crash never leaves a half-written file)."""
@@ -83,13 +94,27 @@ class NormStats:
             raise ValueError(f"cannot read normalisation statistics {path}: {e}") from None
 
 
-def compute_stats(sequences, dataset, threshold=STD_THRESHOLD):
-    """Statistics over the frames of ``sequences`` (full-rate raw arrays)."""
+def compute_stats(sequences, dataset, threshold=STD_THRESHOLD, weighting="frame"):
+    """Statistics over the frames of ``sequences`` (full-rate raw arrays, one per file).
+
+    ``weighting="frame"``: every frame counts once (the paper's). ``"file"``: each
+    frame is weighted by one over its file's length, so every file counts alike
+    (the mean is the mean of the files' means; the variance the mean over files
+    of each file's mean squared deviation from that mean): a long recording such
+    as CMU's basketball_signal no longer dominates.
+    """
+    if weighting not in STATS_WEIGHTINGS:
+        raise ValueError(f"weighting must be one of {', '.join(STATS_WEIGHTINGS)}, "
+                         f"got {weighting!r}")
+    sequences = list(sequences)
     if not sequences:
         raise ValueError(f"{dataset}: no training sequences to compute statistics from")
-    data = np.concatenate(list(sequences), axis=0)
-    mean = data.mean(axis=0)
-    std = data.std(axis=0)
+    if weighting == "frame":
+        data = np.concatenate(sequences, axis=0)
+        mean, std = data.mean(axis=0), data.std(axis=0)
+    else:
+        mean = np.mean([s.mean(axis=0) for s in sequences], axis=0)
+        std = np.sqrt(np.mean([((s - mean) ** 2).mean(axis=0) for s in sequences], axis=0))
     used = np.where(std >= threshold)[0]
     std = np.where(std < threshold, 1.0, std)
-    return NormStats(mean, std, used, dataset)
+    return NormStats(mean, std, used, dataset, weighting)

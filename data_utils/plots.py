@@ -15,13 +15,11 @@ from data_utils.kinematics import forward_kinematics  # noqa: E402
 __all__ = ["plot_strip", "plot_gif", "plot_error_curves", "plot_training_curves", "plot_scored"]
 
 
-def _bones(skeleton, positions):
+def _bones(skeleton):
     """Parent-child pairs worth drawing (skip zero-length bones)."""
-    pairs = []
-    for j, p in enumerate(skeleton.parents):
-        if p >= 0 and np.linalg.norm(skeleton.offsets_array()[j]) > 1e-6:
-            pairs.append((p, j))
-    return pairs
+    offsets = skeleton.offsets_array()
+    return [(p, j) for j, p in enumerate(skeleton.parents)
+            if p >= 0 and np.linalg.norm(offsets[j]) > 1e-6]
 
 
 def _side(skeleton, j):
@@ -30,12 +28,17 @@ def _side(skeleton, j):
         "lower") else "right"
 
 
+def _segments(pos, bones):
+    """Each bone's ``(xs, ys, zs)`` in the plot's axes: x, z, then y up (H3.6M's
+    y is up after the usual swap)."""
+    return [([pos[p, 0], pos[j, 0]], [pos[p, 2], pos[j, 2]], [pos[p, 1], pos[j, 1]])
+            for p, j in bones]
+
+
 def _draw(ax, skeleton, pos, left, right):
-    for p, j in _bones(skeleton, pos):
-        color = left if _side(skeleton, j) == "left" else right
-        # Data axes: x, z (up is y in the H3.6M frame after the usual swap).
-        ax.plot([pos[p, 0], pos[j, 0]], [pos[p, 2], pos[j, 2]], [pos[p, 1], pos[j, 1]],
-                color=color, lw=2)
+    bones = _bones(skeleton)
+    for (p, j), xyz in zip(bones, _segments(pos, bones)):
+        ax.plot(*xyz, color=left if _side(skeleton, j) == "left" else right, lw=2)
 
 
 def _setup(ax, center, radius=800):
@@ -91,27 +94,41 @@ def plot_gif(path, observed_raw, true_raw, pred_raw, skeleton, title="", fps=12)
     obs = forward_kinematics(observed_raw, skeleton)
     panels = _sequences(true_raw, pred_raw, skeleton)
     fig = plt.figure(figsize=(3 * len(panels), 3.2))
-    axes = [fig.add_subplot(1, len(panels), i + 1, projection="3d") for i in range(len(panels))]
     center = obs[-1, 0]
     n_obs = obs.shape[0]
+    bones = _bones(skeleton)
+    is_left = [_side(skeleton, j) == "left" for _, j in bones]
+    # The axes and one line per bone are made once; each frame moves the lines
+    # (redrawing the axes per frame took ~0.5 s a frame).
+    lines = []
+    for i, (name, _, _) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), i + 1, projection="3d")
+        ax.set_title(name, fontsize=8)
+        _setup(ax, center)
+        lines.append([ax.plot([0, 0], [0, 0], [0, 0], lw=2)[0] for _ in bones])
+    suptitle = fig.suptitle("", fontsize=8)
+
+    def show(panel_lines, pos, left, right):
+        for line, xyz, on_left in zip(panel_lines, _segments(pos, bones), is_left):
+            line.set_data_3d(*xyz)
+            line.set_color(left if on_left else right)
+            line.set_visible(True)
 
     def update(i):
-        for ax in axes:
-            ax.cla()
         if i < n_obs:
-            for ax in axes:
-                _draw(ax, skeleton, obs[i], "#7f7f7f", "#bfbfbf")
+            for panel_lines in lines:
+                show(panel_lines, obs[i], "#7f7f7f", "#bfbfbf")
             label = f"observed frame {i + 1}/{n_obs}"
         else:
             k = i - n_obs
-            for ax, (_, seq, colors) in zip(axes, panels):
+            for panel_lines, (_, seq, colors) in zip(lines, panels):
                 if k < len(seq):
-                    _draw(ax, skeleton, seq[k], *colors)
+                    show(panel_lines, seq[k], *colors)
+                else:
+                    for line in panel_lines:
+                        line.set_visible(False)
             label = f"+{(k + 1) * 40} ms"
-        for ax, (name, _, _) in zip(axes, panels):
-            ax.set_title(name, fontsize=8)
-            _setup(ax, center)
-        fig.suptitle(f"{title}  {label}", fontsize=8)
+        suptitle.set_text(f"{title}  {label}")
         return []
 
     anim = animation.FuncAnimation(fig, update, frames=n_obs + len(pred_raw))
@@ -139,6 +156,60 @@ def plot_error_curves(path, curves, title=""):
     return path
 
 
+_HORIZON_STYLES = ("-", "--", "-.", ":")
+
+
+def _draw_loss(ax, label, metrics, smooth, color):
+    """A run's training loss, a moving mean over ``smooth`` logged rows."""
+    if not metrics:
+        return
+    steps = np.array([m["step"] for m in metrics])
+    loss = np.array([m["loss"] for m in metrics], dtype=float)
+    n = max(1, min(int(smooth), len(loss)))
+    mean = np.convolve(loss, np.ones(n) / n, mode="valid")
+    ax.plot(steps[n - 1:], mean, color=color, lw=1, label=label)
+
+
+def _draw_history(ax, label, history, horizons_ms, color):
+    """A run's periodic test error per horizon, and its held-out split's (train.py
+    --validation) fainter, with square markers."""
+    for j, ms in enumerate(horizons_ms):
+        style = _HORIZON_STYLES[j % 4]
+        pts = []
+        for h in history:
+            if ms not in h["horizons_ms"]:
+                raise ValueError(f"plot_training_curves: {label}: the evaluation at step "
+                                 f"{h.get('step')} has no {ms} ms horizon")
+            value = h["average"]["mean"][h["horizons_ms"].index(ms)]
+            if value is not None:
+                pts.append((h["step"], value))
+        if pts:
+            ax.plot(*zip(*pts), color=color, marker="o", ms=3, ls=style,
+                    label=f"{label}, {ms} ms")
+        val = [(h["step"], h["validation"]["average"]["mean"][h["horizons_ms"].index(ms)],
+                h["validation"].get("holdout")) for h in history
+               if (h.get("validation") or {}).get("average", {}).get("mean")]
+        if val:
+            ax.plot([v[0] for v in val], [v[1] for v in val], color=color, marker="s", ms=3,
+                    alpha=0.45, lw=1, ls=style,
+                    label=f"{label}, validation ({val[-1][2]}), {ms} ms")
+
+
+def _draw_point(ax, label, point, horizons_ms, marker):
+    """One evaluated model ``(step, horizons_ms, errors)`` as black markers."""
+    step, point_horizons, errors = point
+    point_horizons = list(point_horizons)
+    for j, ms in enumerate(horizons_ms):
+        if ms not in point_horizons:
+            raise ValueError(f"plot_training_curves: point {label!r} has no {ms} ms horizon "
+                             f"(it has {point_horizons})")
+        value = errors[point_horizons.index(ms)]
+        if value is None:
+            raise ValueError(f"plot_training_curves: point {label!r} has no error at {ms} ms")
+        ax.plot([step], [value], color="black", marker=marker, ms=10, ls="none",
+                label=f"{label} (each horizon)" if j == 0 else None)
+
+
 def plot_training_curves(path, runs, horizons_ms=(80, 400, 1000), zero_velocity=None, title="",
                          smooth=10, points=None):
     """Training loss and periodic test error (and validation error, when the
@@ -159,47 +230,14 @@ def plot_training_curves(path, runs, horizons_ms=(80, 400, 1000), zero_velocity=
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (label, (metrics, history)) in enumerate(runs.items()):
         color = colors[i % len(colors)]
-        if metrics:
-            steps = np.array([m["step"] for m in metrics])
-            loss = np.array([m["loss"] for m in metrics], dtype=float)
-            n = max(1, min(int(smooth), len(loss)))
-            mean = np.convolve(loss, np.ones(n) / n, mode="valid")
-            ax_loss.plot(steps[n - 1:], mean, color=color, lw=1, label=label)
-        for j, ms in enumerate(horizons_ms):
-            pts = []
-            for h in history:
-                if ms not in h["horizons_ms"]:
-                    raise ValueError(f"plot_training_curves: {label}: the evaluation at step "
-                                     f"{h.get('step')} has no {ms} ms horizon")
-                value = h["average"]["mean"][h["horizons_ms"].index(ms)]
-                if value is not None:
-                    pts.append((h["step"], value))
-            if pts:
-                ax_err.plot(*zip(*pts), color=color, marker="o", ms=3,
-                            ls=("-", "--", "-.", ":")[j % 4], label=f"{label}, {ms} ms")
-            # A held-out split's errors (train.py --validation), fainter, square markers.
-            val = [(h["step"], h["validation"]["average"]["mean"][h["horizons_ms"].index(ms)],
-                    h["validation"].get("holdout")) for h in history
-                   if (h.get("validation") or {}).get("average", {}).get("mean")]
-            if val:
-                ax_err.plot([v[0] for v in val], [v[1] for v in val], color=color, marker="s",
-                            ms=3, alpha=0.45, lw=1, ls=("-", "--", "-.", ":")[j % 4],
-                            label=f"{label}, validation ({val[-1][2]}), {ms} ms")
-    for i, (label, (step, point_horizons, errors)) in enumerate((points or {}).items()):
-        point_horizons = list(point_horizons)
-        for j, ms in enumerate(horizons_ms):
-            if ms not in point_horizons:
-                raise ValueError(f"plot_training_curves: point {label!r} has no {ms} ms horizon "
-                                 f"(it has {point_horizons})")
-            value = errors[point_horizons.index(ms)]
-            if value is None:
-                raise ValueError(f"plot_training_curves: point {label!r} has no error at {ms} ms")
-            ax_err.plot([step], [value], color="black", marker=("*", "P", "X", "D")[i % 4],
-                        ms=10, ls="none", label=f"{label} (each horizon)" if j == 0 else None)
+        _draw_loss(ax_loss, label, metrics, smooth, color)
+        _draw_history(ax_err, label, history, horizons_ms, color)
+    for i, (label, point) in enumerate((points or {}).items()):
+        _draw_point(ax_err, label, point, horizons_ms, ("*", "P", "X", "D")[i % 4])
     if zero_velocity is not None:
         reference = next((h for _, hs in runs.values() for h in hs), None)
         if reference is not None:
-            for j, ms in enumerate(horizons_ms):
+            for ms in horizons_ms:
                 ax_err.axhline(zero_velocity[reference["horizons_ms"].index(ms)], color="gray",
                                lw=0.8, ls=":")
             ax_err.plot([], [], color="gray", ls=":", label="zero-velocity (each horizon)")

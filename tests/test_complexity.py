@@ -23,8 +23,10 @@ def test_forecast_weight_reads_match_the_keras_model(skeleton, dims):
     assert forecast_weight_reads(skeleton) > _count(model.weights)
 
 
-def test_forecast_macs_match_the_keras_kernels():
-    model = CHA()
+@pytest.mark.parametrize("sizes", [{}, {"filters": (4, 8, 8), "feature_units": 8,
+                                        "decoder_units": 6, "horizon": 3}])
+def test_forecast_macs_match_the_keras_kernels(sizes):
+    model = CHA(**sizes)
     model.build((None, 50, 54))
 
     def encoder(enc, frames):
@@ -33,9 +35,10 @@ def test_forecast_macs_match_the_keras_kernels():
 
     decoder = (int(np.prod(model.decoder_hidden.kernel.shape))
                + int(np.prod(model.decoder_output.kernel.shape)))
-    expected = encoder(model.long_encoder, 50) + 25 * (encoder(model.short_encoder, 20) + decoder)
-    assert forecast_macs("h36m") == expected
-    reused = forecast_macs("h36m", reuse_convolutions=True)
+    expected = encoder(model.long_encoder, 50) + model.horizon * (
+        encoder(model.short_encoder, 20) + decoder)
+    assert forecast_macs("h36m", **sizes) == expected
+    reused = forecast_macs("h36m", reuse_convolutions=True, **sizes)
     assert 0.5 * expected < reused < expected
 
 

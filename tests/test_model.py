@@ -67,6 +67,34 @@ def test_dropout_only_in_training():
     assert not np.allclose(np.asarray(model(x, training=True)), np.asarray(model(x, training=True)))
 
 
+@pytest.mark.parametrize("encoder_type", ["chm", "cem"])
+def test_fc_and_decoder_dropouts_act_where_named_and_only_in_training(encoder_type):
+    """fc_dropout replaces the last level's rate (before the FC), decoder_dropout
+    drops the decoder's hidden units; neither changes the inference function."""
+    sizes = SMALL if encoder_type == "chm" else dict(feature_units=8, decoder_units=8)
+    model = CHA(**sizes, encoder_type=encoder_type, dropout=0.1, fc_dropout=0.5,
+                decoder_dropout=0.4, horizon=3)
+    plain = CHA(**sizes, encoder_type=encoder_type, dropout=0.1, horizon=3)
+    x = _x(54)
+    model(x), plain(x)
+    for encoder in (model.long_encoder, model.short_encoder):
+        rates = ([level.dropout for level in encoder.levels] if encoder_type == "chm"
+                 else [d.rate for d in encoder.dropouts])
+        assert rates == [0.1, 0.1, 0.5]
+    assert model.decoder_dropout_layer.rate == 0.4 and plain.decoder_dropout_layer is None
+    plain.set_weights(model.get_weights())
+    np.testing.assert_array_equal(np.asarray(model(x)), np.asarray(plain(x)))
+    # Only the decoder drops: training calls still differ, with a fresh mask each.
+    decoder_only = CHA(**sizes, encoder_type=encoder_type, dropout=0.0, decoder_dropout=0.5,
+                       horizon=3)
+    a, b = (np.asarray(decoder_only(x, training=True)) for _ in range(2))
+    assert not np.allclose(a, b)
+    clone = CHA.from_config(model.get_config())
+    assert (clone.fc_dropout, clone.decoder_dropout) == (0.5, 0.4)
+    with pytest.raises(ValueError, match="decoder_dropout must be in"):
+        CHA(**sizes, decoder_dropout=1.0)
+
+
 def test_gradient_step_lowers_d_loss_on_fixed_batch():
     model = CHA(**SMALL, dropout=0.0)
     x, y = _x(54, n=4), _x(54, n=4, seed=1)[:, :25]

@@ -43,3 +43,39 @@ def test_wrong_dims_are_clear_errors(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(ValueError, match="bad.json"):
         NormStats.load(str(tmp_path / "bad.json"))
+
+
+def test_file_weighting_counts_every_file_alike(tmp_path):
+    """stats_weighting="file": the mean of the files' means, and the variance the
+    mean over files of each one's squared deviation from it; "frame" is the plain
+    mean over all frames (a long file dominates)."""
+    rng = np.random.RandomState(0)
+    long_file = rng.normal(5.0, 1.0, size=(900, 3))
+    short_file = rng.normal(-5.0, 2.0, size=(100, 3))
+    files = [long_file, short_file]
+    frame = compute_stats(files, "h36m")
+    by_file = compute_stats(files, "h36m", weighting="file")
+    np.testing.assert_allclose(frame.mean, np.concatenate(files).mean(axis=0))
+    mean = (long_file.mean(axis=0) + short_file.mean(axis=0)) / 2
+    np.testing.assert_allclose(by_file.mean, mean)
+    var = (((long_file - mean) ** 2).mean(axis=0) + ((short_file - mean) ** 2).mean(axis=0)) / 2
+    np.testing.assert_allclose(by_file.std, np.sqrt(var))
+    assert np.all(frame.mean > 3.5) and np.all(np.abs(by_file.mean) < 0.5)
+    # Equal-length files weigh the same either way.
+    equal = [long_file[:100], short_file]
+    np.testing.assert_allclose(compute_stats(equal, "h36m", weighting="file").std,
+                               compute_stats(equal, "h36m").std)
+    # The record keeps the weighting (frame-weighted records are as before).
+    assert "weighting" not in frame.to_dict()
+    by_file.save(str(tmp_path / "stats.json"))
+    assert NormStats.load(str(tmp_path / "stats.json")).weighting == "file"
+    with pytest.raises(ValueError, match="weighting must be one of frame, file"):
+        compute_stats(files, "h36m", weighting="clip")
+
+
+def test_load_dataset_passes_the_weighting_on():
+    import data_utils
+    ds = data_utils.load_dataset("synthetic", actions="walking", stats_weighting="file")
+    assert ds.stats.weighting == "file"
+    with pytest.raises(ValueError, match="stats_weighting='clip': expected one of frame, file"):
+        data_utils.load_dataset("synthetic", stats_weighting="clip")

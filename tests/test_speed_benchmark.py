@@ -6,6 +6,10 @@ import pytest
 
 from conftest import run_script
 
+# The benchmarked model of the tests below (--model_config): the code paths of the
+# paper's model at a fraction of its tracing and compute time.
+SMALL = '{"filters": [4, 8, 8], "feature_units": 8, "decoder_units": 8, "horizon": 3}'
+
 
 @pytest.mark.parametrize("flags, message", [
     (["--thread_settings=1:x"], "'1:x' is not INTRA:INTER"),
@@ -20,6 +24,11 @@ from conftest import run_script
      "'fused/im2col/im2col' is given twice"),
     (["--only=latency", "--latency_rounds=0"], "--latency_rounds must be >= 1, got 0"),
     (["--only=latency", "--latency_runs=-3"], "--latency_runs must be >= 1, got -3"),
+    (["--model_config={filters: 4}"], "--model_config: not JSON"),
+    (["--model_config=[4, 8, 8]"], "--model_config: expected a JSON object"),
+    (['--model_config={"skeleton": "cmu"}'], "skeleton and used_dims cannot be chosen"),
+    (['--model_config={"filter": [4, 8, 8]}'], "--model_config: "),
+    (['--model_config={"rollout": "scan"}'], "rollout must be 'loop' or 'unrolled'"),
 ])
 def test_bad_thread_settings_are_usage_errors(flags, message):
     proc = run_script(["benchmarks/speed.py"] + flags, check=False, timeout=120)
@@ -74,13 +83,18 @@ def test_training_fractions_use_the_all_core_matmul_rate(tmp_path):
     out = tmp_path / "speed.json"
     run_script(["benchmarks/speed.py", "--only=matmul,train", "--threads=1",
                 "--inter_op_threads=2", "--precisions=float32", "--batches=2",
-                "--train_steps=1", "--skip_cem", f"--output_json={out}"], timeout=900)
+                "--train_steps=1", "--skip_cem", f"--model_config={SMALL}",
+                f"--output_json={out}"], timeout=900)
     r = json.load(open(out))
-    assert r["flags"]["threads"] == 1
+    assert r["flags"]["threads"] == 1 and r["flags"]["model_config"] == json.loads(SMALL)
     before, after = r["matmul_flops_before"], r["matmul_flops_after"]
     for dtype in ("float32", "bfloat16"):
         assert r["matmul_flops"][dtype] == max(before[dtype], after[dtype]) > 0
     train = r["train_samples_per_s"]
+    # The FLOPs counted are the small model's, not the paper's.
+    speed = _speed_module()
+    assert train["cha_train_flops_per_sample"] == speed.train_flops_per_sample(
+        json.loads(SMALL)) < speed.train_flops_per_sample() / 100
     assert train["cha_b2_fraction_of_float32_matmul"] == (
         train["cha_b2"] * train["cha_train_flops_per_sample"] / r["matmul_flops"]["float32"])
 
@@ -92,7 +106,8 @@ def test_frozen_forecast_computes_the_same_function(tmp_path):
     import json
     out = tmp_path / "speed.json"
     run_script(["benchmarks/speed.py", "--only=frozen", "--precisions=float32",
-                "--latency_runs=1", f"--output_json={out}"], timeout=900)
+                "--latency_runs=1", f"--model_config={SMALL}", f"--output_json={out}"],
+               timeout=900)
     r = json.load(open(out))["frozen"]
     for impl in ("fused", "per_node"):
         assert r[f"frozen_float32_{impl}_max_abs_diff"] < 1e-5
@@ -108,7 +123,7 @@ def test_inference_sets_compute_the_same_function(tmp_path):
     out = tmp_path / "speed.json"
     run_script(["benchmarks/speed.py", "--only=inference", "--inference_rounds=1",
                 "--inference_sets=fused/fused/fused,per_node/im2col/per_node:full",
-                f"--output_json={out}"], timeout=900)
+                f"--model_config={SMALL}", f"--output_json={out}"], timeout=900)
     r = json.load(open(out))["inference_implementations"]
     assert r["fused/fused/fused_max_abs_diff"] == 0
     assert r["per_node/im2col/per_node:full_max_abs_diff"] < 1e-5
