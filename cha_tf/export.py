@@ -65,7 +65,10 @@ def export_model(model, stats, dataset, export_base, version=None, extra_metadat
                       "predict_normalized": module.predict_normalized.get_concrete_function()}
         if module.stream_step is not None:
             signatures["stream_step"] = module.stream_step.get_concrete_function()
-        tf.saved_model.save(module, out, signatures=signatures)
+        # Serving needs no gradients: without them the custom-gradient H levels are
+        # not traced again for the file (a third of the export time).
+        tf.saved_model.save(module, out, signatures=signatures,
+                            options=tf.saved_model.SaveOptions(experimental_custom_gradients=False))
 
     return write_version(export_base, version, write)
 
