@@ -106,6 +106,8 @@ def _source():
         return scoring.zero_velocity()
     if _LITERT.value:
         return scoring.from_litert(_LITERT.value)
+    if _MODEL_DIR.value:
+        scoring.check_run(_MODEL_DIR.value, _CHECKPOINT.value)  # fails before TensorFlow loads
     from cha_tf.runtime import set_threads
     set_threads(workload="inference")  # before any TensorFlow work
     if _SAVED_MODEL.value:

@@ -490,7 +490,7 @@ def _set_name(levels, reuse):
 
 def parse_inference_sets(values):
     """``--inference_sets`` values -> ``[(levels, reuse_convolutions)]``."""
-    from cha_tf.layers import IMPLEMENTATIONS
+    from cha_tf.choices import IMPLEMENTATIONS
     sets = []
     for value in values:
         spec, _, mode = value.partition(":")
@@ -651,80 +651,85 @@ def main(argv):
     # here would run on one core: the machine's rate then comes from child
     # processes with every core, before and after the training figures, and
     # the better of the two counts (a shared VM's rate drifts over minutes).
-    matmul_in_children = "matmul" in only and intra_op != 0 and intra_op < (os.cpu_count() or 1)
+    in_children = "matmul" in only and intra_op != 0 and intra_op < (os.cpu_count() or 1)
     if "matmul" in only:
-        measure = all_core_matmul_rates if matmul_in_children else matmul_rates
-        result["matmul_flops"] = measure()
-        if matmul_in_children:
+        result["matmul_flops"] = (all_core_matmul_rates if in_children else matmul_rates)()
+        if in_children:
             result["matmul_flops_before"] = dict(result["matmul_flops"])
         print(f"matmul fp32 {result['matmul_flops']['float32'] / 1e9:.1f} GFLOP/s, "
               f"bf16 {result['matmul_flops']['bfloat16'] / 1e9:.1f} GFLOP/s"
-              + (" (all cores, child process)" if matmul_in_children else ""), flush=True)
+              + (" (all cores, child process)" if in_children else ""), flush=True)
     if "train" in only:
-        steps = _TRAIN_STEPS.value
-        train = {}
-        for precision in _PRECISIONS.value:
-            tag = "" if precision == "float32" else "_bf16"
-            for batch in map(int, _BATCHES.value):
-                n = steps if batch <= 16 else max(2, steps // 2)
-                train[f"cha{tag}_b{batch}"] = train_throughput("chm", batch, n, precision,
-                                                               model_config)
-                print(f"cha{tag}_b{batch}: {train[f'cha{tag}_b{batch}']:.2f} samples/s",
-                      flush=True)
-        if not _SKIP_CEM.value:
-            if "cha_b16" not in train:
-                raise app.UsageError("the CHA/CEM ratio needs float32 in --precisions and 16 in "
-                                     "--batches (or pass --skip_cem)")
-            train["cem_b16"] = train_throughput("cem", 16, max(2, steps // 2),
-                                                model_config=model_config)
-            print(f"cem_b16: {train['cem_b16']:.2f} samples/s", flush=True)
-            train["cha_over_cem_b16"] = train["cha_b16"] / train["cem_b16"]
-        for batch in map(int, _BATCHES.value):
-            if f"cha_bf16_b{batch}" in train and f"cha_b{batch}" in train:
-                train[f"bf16_over_fp32_b{batch}"] = (train[f"cha_bf16_b{batch}"]
-                                                     / train[f"cha_b{batch}"])
-        train["cha_train_flops_per_sample"] = train_flops_per_sample(model_config)
-        if matmul_in_children:
-            result["matmul_flops_after"] = all_core_matmul_rates()
-            result["matmul_flops"] = better_rates(result["matmul_flops_before"],
-                                                  result["matmul_flops_after"])
-            print(f"matmul after: fp32 {result['matmul_flops_after']['float32'] / 1e9:.1f} "
-                  f"GFLOP/s, bf16 {result['matmul_flops_after']['bfloat16'] / 1e9:.1f} GFLOP/s "
-                  "(all cores; fractions use the better of the two)", flush=True)
-        if "matmul_flops" in result:
-            add_fractions(train, result["matmul_flops"])
-        result["train_samples_per_s"] = train
-        for k, v in train.items():
-            print(f"{k}: {v:.3g}", flush=True)
-    if "bandwidth" in only and "latency" not in only:
-        result["latency"] = latency_floor(result.get("matmul_flops"))
-        for k, v in result["latency"].items():
-            print(f"{k}: {v:.1f}", flush=True)
-    if "latency" in only:
-        result["latency"] = latency(_LATENCY_RUNS.value, _PRECISIONS.value,
-                                    result.get("matmul_flops"), _LATENCY_ROUNDS.value,
-                                    model_config)
-        for k, v in result["latency"].items():
-            print(f"{k}: {v:.4g}", flush=True)
-    if "frozen" in only:
-        result["frozen"] = frozen_latency(_LATENCY_RUNS.value, _PRECISIONS.value,
-                                          model_config=model_config)
-        for k, v in result["frozen"].items():
-            print(f"{k}: {v:.3g}", flush=True)
-    if "inference" in only:
-        result["inference_implementations"] = inference_implementations_ab(
-            inference_sets, rounds=_INFERENCE_ROUNDS.value, model_config=model_config)
-        for k, v in result["inference_implementations"].items():
-            print(f"{k}: {v:.3g}", flush=True)
-    if "memory" in only:
-        result["memory"] = training_run_memory()
-        print(f"train.py peak RSS {result['memory']['train_py_peak_rss_mb']:.0f} MB", flush=True)
+        result["train_samples_per_s"] = _train_section(result, model_config, in_children)
+    _timing_sections(result, only, model_config, inference_sets)
     result["benchmark_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if _OUTPUT_JSON.value:
         with open(_OUTPUT_JSON.value, "w") as f:
             json.dump(result, f, indent=1)
         print(f"wrote {_OUTPUT_JSON.value}")
     return 0
+
+
+def _train_section(result, model_config, matmul_in_children):
+    """--only=train: samples per second per precision and batch (and CEM's), their
+    FLOP fractions; the all-core matmul rate measured again after them."""
+    steps = _TRAIN_STEPS.value
+    train = {}
+    for precision in _PRECISIONS.value:
+        tag = "" if precision == "float32" else "_bf16"
+        for batch in map(int, _BATCHES.value):
+            n = steps if batch <= 16 else max(2, steps // 2)
+            train[f"cha{tag}_b{batch}"] = train_throughput("chm", batch, n, precision,
+                                                           model_config)
+            print(f"cha{tag}_b{batch}: {train[f'cha{tag}_b{batch}']:.2f} samples/s", flush=True)
+    if not _SKIP_CEM.value:
+        if "cha_b16" not in train:
+            raise app.UsageError("the CHA/CEM ratio needs float32 in --precisions and 16 in "
+                                 "--batches (or pass --skip_cem)")
+        train["cem_b16"] = train_throughput("cem", 16, max(2, steps // 2),
+                                            model_config=model_config)
+        print(f"cem_b16: {train['cem_b16']:.2f} samples/s", flush=True)
+        train["cha_over_cem_b16"] = train["cha_b16"] / train["cem_b16"]
+    for batch in map(int, _BATCHES.value):
+        if f"cha_bf16_b{batch}" in train and f"cha_b{batch}" in train:
+            train[f"bf16_over_fp32_b{batch}"] = train[f"cha_bf16_b{batch}"] / train[f"cha_b{batch}"]
+    train["cha_train_flops_per_sample"] = train_flops_per_sample(model_config)
+    if matmul_in_children:
+        result["matmul_flops_after"] = all_core_matmul_rates()
+        result["matmul_flops"] = better_rates(result["matmul_flops_before"],
+                                              result["matmul_flops_after"])
+        print(f"matmul after: fp32 {result['matmul_flops_after']['float32'] / 1e9:.1f} "
+              f"GFLOP/s, bf16 {result['matmul_flops_after']['bfloat16'] / 1e9:.1f} GFLOP/s "
+              "(all cores; fractions use the better of the two)", flush=True)
+    if "matmul_flops" in result:
+        add_fractions(train, result["matmul_flops"])
+    for k, v in train.items():
+        print(f"{k}: {v:.3g}", flush=True)
+    return train
+
+
+def _timing_sections(result, only, model_config, inference_sets):
+    """The --only sections after training: bandwidth / latency, frozen, inference, memory."""
+    sections = []
+    if "bandwidth" in only and "latency" not in only:
+        sections.append(("latency", lambda: latency_floor(result.get("matmul_flops")), ".1f"))
+    if "latency" in only:
+        sections.append(("latency", lambda: latency(
+            _LATENCY_RUNS.value, _PRECISIONS.value, result.get("matmul_flops"),
+            _LATENCY_ROUNDS.value, model_config), ".4g"))
+    if "frozen" in only:
+        sections.append(("frozen", lambda: frozen_latency(
+            _LATENCY_RUNS.value, _PRECISIONS.value, model_config=model_config), ".3g"))
+    if "inference" in only:
+        sections.append(("inference_implementations", lambda: inference_implementations_ab(
+            inference_sets, rounds=_INFERENCE_ROUNDS.value, model_config=model_config), ".3g"))
+    for key, measure, form in sections:
+        result[key] = measure()
+        for k, v in result[key].items():
+            print(f"{k}: {v:{form}}", flush=True)
+    if "memory" in only:
+        result["memory"] = training_run_memory()
+        print(f"train.py peak RSS {result['memory']['train_py_peak_rss_mb']:.0f} MB", flush=True)
 
 
 def main_thread_settings(settings):

@@ -29,15 +29,22 @@ import json
 import os
 
 
+from cha_tf.choices import EXPORT_FORMATS, LITERT_VARIANTS, PRECISIONS
+
 if __name__ == "__main__":  # quiet TensorFlow's C++ start-up lines (cha_tf.cli)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-import tensorflow as tf  # noqa: E402
-
-# ServingModule and next_version: public here since the first export module.
-from cha_tf.serving import (ServingModule, build_metadata, next_version,  # noqa: E402,F401
-                            write_version)
 
 __all__ = ["ServingModule", "export_model", "export_run", "next_version", "read_metadata"]
+# Public here since the first export module; imported when first used, so that a
+# bad --model_dir or --checkpoint fails before TensorFlow loads.
+_FROM_SERVING = ("ServingModule", "build_metadata", "next_version", "write_version")
+
+
+def __getattr__(name):
+    if name in _FROM_SERVING:
+        from cha_tf import serving
+        return getattr(serving, name)
+    raise AttributeError(f"module 'cha_tf.export' has no attribute {name!r}")
 
 METADATA_ASSET = "metadata.json"
 
@@ -53,6 +60,9 @@ def export_model(model, stats, dataset, export_base, version=None, extra_metadat
     Raises:
       FileExistsError: ``version`` already exists (nothing is overwritten).
     """
+    import tensorflow as tf
+
+    from cha_tf.serving import ServingModule, build_metadata, write_version
     meta = build_metadata(model, stats, dataset,
                           dict(extra_metadata or {}, jit_compile=bool(jit_compile)))
 
@@ -73,7 +83,7 @@ def export_model(model, stats, dataset, export_base, version=None, extra_metadat
     return write_version(export_base, version, write)
 
 
-FORMATS = ("savedmodel", "litert")
+FORMATS = EXPORT_FORMATS
 
 
 def export_run(model_dir, export_base, version=None, checkpoint=None, precision=None,
@@ -93,6 +103,7 @@ def export_run(model_dir, export_base, version=None, checkpoint=None, precision=
     if export_format not in FORMATS:
         raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {export_format!r}")
     overrides = {"precision": precision} if precision else None
+    loading.resolve_checkpoints(model_dir, checkpoint)  # a bad one fails before TensorFlow loads
     model, stats, config, paths = loading.load_checkpoints(model_dir, checkpoint, overrides)
     extra = {"checkpoint": run_config.last_checkpoint(paths), "git_commit": config.get("git_commit")}
     if len(paths) > 1:
@@ -146,14 +157,12 @@ if __name__ == "__main__":
     define_checkpoint_flag("Checkpoint step (default: latest), best_validation (a run trained "
                            "with --validation), or a comma list of steps and A-B ranges whose "
                            "weights are averaged, as eval.py --checkpoint.")
-    from cha_tf.model import PRECISIONS
     flags.DEFINE_enum("precision", None, list(PRECISIONS),
                       "Compute precision of the served graph (default: the run's).")
     flags.DEFINE_bool("jit_compile", False, "XLA-compile the forecast in the served graph.")
     flags.DEFINE_enum("format", "savedmodel", list(FORMATS), "savedmodel (TF Serving) or "
                       "litert (.tflite files for CPUs and edge devices, cha_tf.litert).")
-    from cha_tf.litert import VARIANTS
-    flags.DEFINE_list("litert_variants", list(VARIANTS), "With --format=litert: the weight "
+    flags.DEFINE_list("litert_variants", list(LITERT_VARIANTS), "With --format=litert: the weight "
                       "types written: fp32, float16, int8 (dynamic-range).")
     FLAGS = flags.FLAGS
     cli.run(main)

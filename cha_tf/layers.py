@@ -3,9 +3,9 @@
 import keras
 from keras import ops
 
-__all__ = ["HierarchicalConv1D", "IMPLEMENTATIONS"]
+from cha_tf.choices import IMPLEMENTATIONS  # re-exported here
 
-IMPLEMENTATIONS = ("per_node", "fused", "im2col", "dense")
+__all__ = ["HierarchicalConv1D", "IMPLEMENTATIONS"]
 
 
 def _consecutive(channels):

@@ -37,10 +37,12 @@ import os
 import numpy as np
 import tensorflow as tf
 
+from cha_tf.choices import LITERT_VARIANTS
+
 __all__ = ["VARIANTS", "LITERT_IMPLEMENTATIONS", "LiteRTModel", "convert", "export_litert",
            "litert_model"]
 
-VARIANTS = ("fp32", "float16", "int8")
+VARIANTS = LITERT_VARIANTS
 LITERT_IMPLEMENTATIONS = ("dense", "per_node", "per_node")
 METADATA_FILE = "metadata.json"
 

@@ -19,7 +19,7 @@ from cha_tf.run_config import (available_steps, checkpoint_path, checkpoint_step
                                read_run_config, read_stats, resolve_checkpoint_spec)
 
 __all__ = ["load_run", "load_checkpoints", "average_checkpoints", "restore_weights",
-           "named_steps"]
+           "named_steps", "resolve_checkpoints"]
 
 
 def named_steps(model_dir, spec):
@@ -51,10 +51,8 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
     Returns:
       ``(model, stats_dict, config, checkpoint_path)``.
     """
+    config, stats, path = _resolve_one(model_dir, checkpoint)  # before TensorFlow loads
     from cha_tf.model import CHA
-
-    config = read_run_config(model_dir)
-    stats = read_stats(model_dir)
     overrides = dict(model_overrides or {})
     allowed = {"precision", "reuse_convolutions", "rollout", "implementations",
                "inference_implementations"}
@@ -63,12 +61,23 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
     model = CHA.from_config({**config["model"], **overrides})
     model.build((None, model.observed_frames, model.num_dims))
     if preset.is_pretrained(model_dir):
+        path = preset.load_weights(model, model_dir)
+    else:
+        restore_weights(model, path, model_dir, offer_previous=checkpoint is None)
+    _check_stats(model_dir, stats, model)
+    return model, stats, config, path
+
+
+def _resolve_one(model_dir, checkpoint=None):
+    """``(config, stats, path)`` of ``load_run``'s weights, without TensorFlow: the
+    records read and the checkpoint named (a pretrained folder's path is the folder)."""
+    config = read_run_config(model_dir)
+    stats = read_stats(model_dir)
+    if preset.is_pretrained(model_dir):
         if checkpoint is not None:
             raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); "
                              f"--checkpoint={checkpoint} does not apply")
-        path = preset.load_weights(model, model_dir)
-        _check_stats(model_dir, stats, model)
-        return model, stats, config, path
+        return config, stats, model_dir
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     checkpoint = resolve_checkpoint_spec(model_dir, checkpoint)
     steps = named_steps(model_dir, checkpoint)
@@ -87,9 +96,18 @@ def load_run(model_dir, checkpoint=None, model_overrides=None):
         path = checkpoint_path(model_dir, int(checkpoint))
     else:
         path = str(checkpoint)
-    restore_weights(model, path, model_dir, offer_previous=checkpoint is None)
-    _check_stats(model_dir, stats, model)
-    return model, stats, config, path
+    return config, stats, path
+
+
+def resolve_checkpoints(model_dir, checkpoint=None):
+    """The checkpoint paths ``load_checkpoints(model_dir, checkpoint)`` would read
+    (one, or the averaged ones in order; a pretrained folder: the folder), found
+    without loading TensorFlow: a bad directory or ``--checkpoint`` fails here
+    with the error ``load_checkpoints`` gives, before any model is built."""
+    steps = named_steps(model_dir, checkpoint)
+    if len(steps) > 1:
+        return _averaged_paths(model_dir, steps)
+    return [_resolve_one(model_dir, steps[0] if steps else checkpoint)[2]]
 
 
 def _readable(model, path):
@@ -142,16 +160,7 @@ def average_checkpoints(model_dir, steps, model_overrides=None):
     Returns ``(model, stats_dict, config, checkpoint_paths)`` like
     ``load_run``, the model holding the mean weights.
     """
-    if preset.is_pretrained(model_dir):
-        raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); averaging "
-                         "needs a train.py run directory")
-    steps = [int(s) for s in steps]
-    if len(steps) < 2:
-        raise ValueError(f"averaging needs at least two checkpoint steps, got {steps}")
-    repeated = sorted({s for s in steps if steps.count(s) > 1})
-    if repeated:
-        raise ValueError(f"checkpoint steps {repeated} are listed more than once")
-    paths = [checkpoint_path(model_dir, s) for s in steps]
+    paths = _averaged_paths(model_dir, steps)
     model, stats, config, _ = load_run(model_dir, paths[0], model_overrides)
     sums = {preset.weight_key(v): np.asarray(v.numpy(), np.float64) for v in model.weights}
     for path in paths[1:]:
@@ -161,6 +170,19 @@ def average_checkpoints(model_dir, steps, model_overrides=None):
     preset.assign_weights(model, {k: total / len(paths) for k, total in sums.items()},
                    f"the mean of {len(paths)} checkpoints of {model_dir}")
     return model, stats, config, paths
+
+
+def _averaged_paths(model_dir, steps):
+    if preset.is_pretrained(model_dir):
+        raise ValueError(f"{model_dir} is a pretrained folder (one set of weights); averaging "
+                         "needs a train.py run directory")
+    steps = [int(s) for s in steps]
+    if len(steps) < 2:
+        raise ValueError(f"averaging needs at least two checkpoint steps, got {steps}")
+    repeated = sorted({s for s in steps if steps.count(s) > 1})
+    if repeated:
+        raise ValueError(f"checkpoint steps {repeated} are listed more than once")
+    return [checkpoint_path(model_dir, s) for s in steps]
 
 
 def load_checkpoints(model_dir, checkpoint=None, model_overrides=None):

@@ -14,8 +14,9 @@ def keras_predictor(model, jit_compile=False, shards=1):
     """A compiled inference function of a CHA model (dropout off).
 
     It reads the model's variables when called, so one predictor follows a
-    model that trains on; its ``tf.function`` is ``predict.function``
-    (traced at most once per input shape).
+    model that trains on; its ``tf.function`` is ``predict.function``, traced
+    once for any batch size (``[None, observed_frames, num_dims]``: a test set
+    of 8 windows per action and a validation split of 256 share one graph).
 
     ``shards`` > 1 splits each batch into that many near-equal parts, each
     forecast by its own copy of the model's graph inside the one function. The
@@ -30,7 +31,9 @@ def keras_predictor(model, jit_compile=False, shards=1):
     if shards < 1:
         raise ValueError(f"shards must be >= 1, got {shards}")
 
-    @tf.function(reduce_retracing=True, jit_compile=jit_compile)
+    spec = tf.TensorSpec([None, model.observed_frames, model.num_dims], tf.float32)
+
+    @tf.function(input_signature=[spec], jit_compile=jit_compile)
     def run(x):
         if shards == 1:
             return model(x, training=False)
@@ -41,7 +44,9 @@ def keras_predictor(model, jit_compile=False, shards=1):
         return tf.concat([model(p, training=False) for p in parts], axis=0)
 
     def predict(observed):
-        return run(tf.convert_to_tensor(np.asarray(observed, np.float32))).numpy()
+        observed = np.asarray(observed, np.float32)
+        model._check_shape(observed.shape)  # CHA's own message, not the signature's
+        return run(tf.convert_to_tensor(observed)).numpy()
 
     predict.function = run
     predict.shards = shards

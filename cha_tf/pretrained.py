@@ -63,7 +63,7 @@ if __name__ == "__main__":
                            "(stochastic weight averaging).")
     flags.DEFINE_string("output_dir", None, "The pretrained folder to create.")
     flags.DEFINE_enum("dtype", "float16", ["float16", "float32"], "Stored weight precision.")
-    from cha_tf.model import PRECISIONS
+    from cha_tf.choices import PRECISIONS
     flags.DEFINE_enum("precision", None, list(PRECISIONS),
                       "Compute precision of the folder's model (default: the run's own).")
     FLAGS = flags.FLAGS

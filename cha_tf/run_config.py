@@ -9,6 +9,7 @@ nothing has to be retyped and the statistics are never recomputed from other
 data.
 """
 
+import glob
 import json
 import os
 import subprocess
@@ -188,10 +189,9 @@ def _no_repeats(spec, steps):
 
 
 def _steps_in(folder):
-    """The steps of the ``ckpt-N`` checkpoints in ``folder``."""
-    import tensorflow as tf
+    """The steps of the ``ckpt-N`` checkpoints in ``folder`` (local files, no TensorFlow)."""
     return {checkpoint_step(index)
-            for index in tf.io.gfile.glob(os.path.join(folder, "ckpt-*.index"))} - {None}
+            for index in glob.glob(os.path.join(glob.escape(folder), "ckpt-*.index"))} - {None}
 
 
 def evaluated_steps(model_dir):
@@ -398,12 +398,12 @@ def resolve_checkpoint_spec(model_dir, spec):
 def checkpoint_path(model_dir, step):
     """The checkpoint prefix of step ``step``: a recent checkpoint (weights and
     optimizer) if kept, else the evaluated weights; FileNotFoundError naming the
-    available steps otherwise."""
-    import tensorflow as tf
+    available steps otherwise. Local files, as ``cha_tf.run_dir`` reads them (no
+    TensorFlow here: a bad step fails before it loads)."""
     ckpt_dir = os.path.join(model_dir, "checkpoints")
     for folder in (ckpt_dir, os.path.join(ckpt_dir, EVALUATED_DIR)):
         path = os.path.join(folder, f"ckpt-{int(step)}")
-        if tf.io.gfile.exists(path + ".index"):
+        if os.path.exists(path + ".index"):
             return path
     raise FileNotFoundError(
         f"--checkpoint={step}: {os.path.join(ckpt_dir, f'ckpt-{int(step)}')} does not exist; "

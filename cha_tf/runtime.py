@@ -4,14 +4,14 @@
 (one thread per op on small machines for training, every core per op for
 inference), ``evaluation_shards`` splits the periodic evaluation's batches to
 keep the cores busy, ``make_strategy`` picks the strategy and ``worker_info``
-reads the worker's role from ``TF_CONFIG``.
+reads the worker's role from ``TF_CONFIG``. TensorFlow is imported by the
+functions that touch it, so that ``resolve_threads`` and ``worker_info`` (and a
+run that is refused before any training) do not load it.
 """
 
 import json
 import os
 import sys
-
-import tensorflow as tf
 
 from cha_tf.choices import STRATEGIES
 
@@ -60,6 +60,7 @@ def set_threads(intra_op=0, inter_op=-1, workload="training"):
     at once (-1: automatic; 0: TensorFlow's default). Returns the
     ``(intra_op, inter_op)`` set, 0 meaning TensorFlow's default.
     """
+    import tensorflow as tf
     intra_op, inter_op = resolve_threads(intra_op, inter_op, workload)
     try:
         if intra_op:
@@ -95,6 +96,7 @@ def evaluation_shards(intra_op, inter_op):
 def split_cpu_devices(n):
     """Expose the CPU as ``n`` logical devices (to run MirroredStrategy on a CPU)."""
     if n and n > 1:
+        import tensorflow as tf
         cpus = tf.config.list_physical_devices("CPU")
         tf.config.set_logical_device_configuration(
             cpus[0], [tf.config.LogicalDeviceConfiguration() for _ in range(n)])
@@ -102,6 +104,7 @@ def split_cpu_devices(n):
 
 def make_strategy(name):
     """``default`` | ``mirrored`` | ``multi_worker`` (reads ``TF_CONFIG``)."""
+    import tensorflow as tf
     if name == "default":
         return tf.distribute.get_strategy()
     if name == "mirrored":

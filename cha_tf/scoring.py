@@ -55,6 +55,17 @@ def _source_label(config, paths, model):
     return label
 
 
+def check_run(model_dir, checkpoint=None):
+    """The checkpoint paths ``from_run`` would load, found without TensorFlow
+    (``loading.resolve_checkpoints``): a bad ``--model_dir`` or ``--checkpoint``
+    is a ``ConfigError`` in a fraction of a second, before TensorFlow starts."""
+    from cha_tf.loading import resolve_checkpoints
+    try:
+        return resolve_checkpoints(model_dir, checkpoint)
+    except (FileNotFoundError, ValueError) as e:
+        raise ConfigError(f"--model_dir={model_dir}: {e}") from None
+
+
 def from_run(model_dir, checkpoint=None, precision=None):
     """A run directory's (or pretrained folder's) weights: one checkpoint, or the
     mean of several (every ``--checkpoint`` form, ``cha_tf.checkpoint_spec``)."""

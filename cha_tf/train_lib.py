@@ -260,11 +260,12 @@ def _report_end(summary, dataset, trainer, model_dir):
 
 
 def _train(config, command):
+    model_dir = os.path.abspath(config.runtime.model_dir)
+    # The records first: a resume with other settings is refused before TensorFlow loads.
+    previous, stats = _previous_run(config, model_dir)
     from cha_tf.runtime import make_strategy
     from cha_tf.training import TrainingDiverged
     threads, eval_shards = _set_up_runtime(config)
-    model_dir = os.path.abspath(config.runtime.model_dir)
-    previous, stats = _previous_run(config, model_dir)
     strategy = make_strategy(config.runtime.strategy)
     dataset = _load_data(config, stats)
     model_kwargs = config.model.model_kwargs(config.data.dataset, dataset.stats.used_dims.tolist())

@@ -332,7 +332,7 @@ class Trainer:
     def predictor(self):
         """The model's inference function (dropout off), made once and reused by
         every evaluation: it reads the model's variables, so it follows the
-        training, and it is traced once per input shape for the run instead of
+        training, and it is traced once for the run (any batch size) instead of
         once per evaluation (``benchmarks/evaluation.py``); its batches are
         split into ``eval_shards`` parts forecast at once."""
         if self._predictor is None:

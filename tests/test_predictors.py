@@ -11,6 +11,10 @@ from cha_tf.training import evaluation_shards
 @pytest.fixture(scope="module")
 def small_model():
     # A symbolic rollout loop: each shard is a copy of the graph, traced ~3x faster.
+    # Seeded: over random weights the shards' rounding differs by 3e-6 to 6e-6 and
+    # now and then passed the 1e-5 the test allows.
+    import keras
+    keras.utils.set_random_seed(0)
     model = CHA(skeleton="h36m", filters=(4, 8, 8), feature_units=8, decoder_units=8,
                 rollout="loop")
     model.build((None, 50, model.num_dims))

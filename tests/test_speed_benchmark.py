@@ -156,7 +156,7 @@ def test_forecast_latency_times_every_graph_of_one_function():
 
 def test_evaluation_benchmark_times_the_four_predictors(tmp_path, tiny_run):
     """benchmarks/evaluation.py: interleaved evaluations; the reused predictor scores
-    exactly what a fresh one does, and traces the graph once per shape, not per
+    exactly what a fresh one does, and traces the graph once for the run, not per
     evaluation; the sharded one scores it to float rounding."""
     import json
     out = tmp_path / "evaluation.json"
@@ -179,11 +179,12 @@ def test_evaluation_benchmark_times_the_four_predictors(tmp_path, tiny_run):
     assert settings["reused_xla"]["max_abs_prediction_diff"] < 1e-4
     assert settings["reused_sharded"]["max_abs_prediction_diff"] < 1e-5
     assert settings["reused_sharded"]["max_abs_error_diff"] < 1e-5
-    # Two input shapes (8 test and 256 validation windows): a reused predictor traces
-    # each once for the run, a fresh one each again in every evaluation.
+    # Two input shapes (8 test and 256 validation windows), one graph of any batch
+    # size: a reused predictor traces it once for the run, a fresh one again in
+    # every evaluation.
     assert (settings["reused"]["traces"] == settings["reused_xla"]["traces"]
-            == settings["reused_sharded"]["traces"] == 2)
-    assert settings["traced_per_evaluation"]["traces"] == 4
+            == settings["reused_sharded"]["traces"] == 1)
+    assert settings["traced_per_evaluation"]["traces"] == 2
     bad = run_script(["benchmarks/evaluation.py", "--validation_protocol=256"], check=False,
                      timeout=120)
     assert bad.returncode != 0 and "--validation_protocol needs --validation" in bad.stderr
