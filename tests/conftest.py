@@ -19,7 +19,28 @@ def pytest_configure(config):
         os.environ["CHA_CACHE_DIR"] = tempfile.mkdtemp(prefix="cha_tf_test_cache_")
 
 
+# The longest tests (1.5-4 minutes each on a 2-core machine), started first so that
+# pytest-xdist's workers do not end on one of them alone (the last full run did:
+# test_validation_split_is_scored_and_selects_a_step ran its 4 minutes on one core).
+LONGEST_FIRST = (
+    "test_validation_split_is_scored_and_selects_a_step",
+    "test_publish_writes_everything_and_replaces_previous_results",
+    "test_warm_start_from_a_run_and_from_a_pretrained_folder",
+    "test_export_serves_raw_frames_like_the_keras_model",
+    "test_kill_9_during_checkpoint_writes_resumes_bit_identical",
+    "test_evaluated_steps_stay_loadable_beyond_the_recent_checkpoints",
+)
+
+
 def pytest_collection_modifyitems(config, items):
+    # The longest tests first, then the slow-marked (training subprocesses), then the
+    # rest; a stable sort, the same in every xdist worker.
+    def rank(item):
+        if item.originalname in LONGEST_FIRST:
+            return 0, LONGEST_FIRST.index(item.originalname)
+        return (1 if "slow" in item.keywords else 2), 0
+
+    items.sort(key=rank)
     if os.environ.get("CHA_DATA_DIR"):
         return
     skip = pytest.mark.skip(reason="CHA_DATA_DIR is unset: real-data tests skipped")
