@@ -103,7 +103,7 @@ def export_run(model_dir, export_base, version=None, checkpoint=None, precision=
     if export_format not in FORMATS:
         raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {export_format!r}")
     overrides = {"precision": precision} if precision else None
-    loading.resolve_checkpoints(model_dir, checkpoint)  # a bad one fails before TensorFlow loads
+    # load_checkpoints resolves the spec before it imports TensorFlow: a bad one fails fast.
     model, stats, config, paths = loading.load_checkpoints(model_dir, checkpoint, overrides)
     extra = {"checkpoint": run_config.last_checkpoint(paths), "git_commit": config.get("git_commit")}
     if len(paths) > 1:

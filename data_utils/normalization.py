@@ -1,8 +1,9 @@
 """Training-set statistics, the used dims, and normalise / unnormalise.
 
 As in Martinez et al. 2017: mean and std per raw dim over every training frame
-at the full 50 Hz rate (or, as an option, with every file weighted alike); dims with std < 1e-4 are dropped (54 remain for H3.6M,
-70 for CMU) and, on the way back, restored to their training mean.
+at the full 50 Hz rate (or, as an option, with every file weighted alike); dims
+with std < 1e-4 are dropped (54 remain for H3.6M, 70 for CMU) and, on the way
+back, restored to their training mean.
 """
 
 import json
