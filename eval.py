@@ -12,7 +12,6 @@ The dataset and statistics of a trained model come from its run directory
 (or the SavedModel's metadata); they are never recomputed from other data.
 """
 
-import json
 import sys
 
 from absl import app, flags
@@ -144,57 +143,20 @@ def _dataset(source, dataset_name):
     return dataset
 
 
-def _print_out_of_range(result):
-    """The windows ``data_utils.ood`` flags, and the average without them."""
-    flagged = {a: e["flagged"] for a, e in result["out_of_distribution"]["actions"].items()
-               if e["flagged"]}
-    without = result["average_without_flagged"]
-    def listed(windows, total):
-        shown = ", ".join(map(str, windows[:8])) + (", ..." if len(windows) > 8 else "")
-        return f"{len(windows)} of {total} ({shown})"
-
-    print(f"out-of-range windows ({result['out_of_distribution']['rule']}): "
-          + ("; ".join(f"{a} {listed(w, result['actions'][a]['num_windows'])}"
-                       for a, w in flagged.items()) or "none"))
-    if flagged and without["mean"]:
-        print(f"  average without them ({without['windows_left_out']} left out): "
-              + ", ".join(f"{h}ms {v:.3f}" for h, v in zip(result["horizons_ms"], without["mean"])),
-              flush=True)
-
-
 def main(argv):
     windows = _check_flags(argv)
-    import data_utils
     from cha_tf import scoring
-    from data_utils import ood, report
-    from data_utils.files import atomic_write
 
     source = _source()
     dataset_name = scoring.dataset_to_score(source, _DATASET.value, _ALLOW_OTHER_DATASET.value)
     if dataset_name != "synthetic" and not _DATA_DIR.value:
         raise app.UsageError(f"--data_dir is required for --dataset={dataset_name}")
     dataset = _dataset(source, dataset_name)
-    result, preds = data_utils.evaluate(source.predictor, dataset, model_name=source.name,
-                                        return_predictions=True, per_window=True)
-    result["out_of_distribution"] = ood.ood_report(dataset)
-    result["average_without_flagged"] = ood.average_without_flagged(
-        result, result["out_of_distribution"])
-    if source.averaged_steps:
-        result["averaged_steps"] = source.averaged_steps
-    baselines = {}
-    if not _BASELINE.value:
-        zv = data_utils.evaluate(data_utils.zero_velocity_predictor, dataset,
-                                 model_name="zero-velocity")
-        baselines["zero-velocity"] = zv
-        result["baselines"] = {"zero_velocity": {"actions": zv["actions"], "average": zv["average"]}}
-    print(report.render_terminal(result, baselines), flush=True)
-    _print_out_of_range(result)
-    for path, text in ((_OUTPUT_JSON.value, lambda: json.dumps(result, indent=1)),
-                       (_OUTPUT_MD.value, lambda: report.render_markdown(result, baselines)
-                        + ood.render_markdown(result))):
-        if path:
-            atomic_write(path, text())
-            print(f"wrote {path}")
+    result, preds, baselines = scoring.score(source, dataset,
+                                             zero_velocity_baseline=not _BASELINE.value)
+    print(scoring.render_terminal(result, baselines), flush=True)
+    for path in scoring.write_reports(result, baselines, _OUTPUT_JSON.value, _OUTPUT_MD.value):
+        print(f"wrote {path}")
     if _PLOT_DIR.value:
         from data_utils import plots
         actions = [a.strip() for a in _PLOT_ACTIONS.value.split(",") if a.strip()]

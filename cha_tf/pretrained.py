@@ -22,7 +22,32 @@ from cha_tf.preset import (LEGACY_WEIGHTS_FILE, WEIGHTS_FILE, assign_weights,  #
                            is_pretrained, load_preset, load_weights, save_pretrained, weight_key)
 
 __all__ = ["WEIGHTS_FILE", "LEGACY_WEIGHTS_FILE", "is_pretrained", "save_pretrained",
-           "load_weights", "load_preset", "assign_weights", "weight_key"]
+           "load_weights", "load_preset", "assign_weights", "weight_key", "pretrained_from_run"]
+
+
+def pretrained_from_run(model_dir, output_dir, checkpoint=None, dtype="float16", precision=None):
+    """``python -m cha_tf.pretrained``: a run's checkpoint, or the mean of several
+    (any ``--checkpoint`` spec), written as the pretrained folder ``output_dir``
+    (refused if it exists). Returns the line the command prints."""
+    from cha_tf.config import ConfigError
+    from cha_tf.loading import load_checkpoints
+    from cha_tf.run_config import last_checkpoint, record_path
+    try:
+        model, stats, config, paths = load_checkpoints(model_dir, checkpoint)
+    except (FileNotFoundError, ValueError) as e:
+        raise ConfigError(f"--model_dir={model_dir}: {e}") from None
+    if len(paths) > 1:
+        source = {"checkpoint": record_path(last_checkpoint(paths)),
+                  "averaged_checkpoints": [record_path(p) for p in paths],
+                  "git_commit": config.get("git_commit")}
+        origin = f"the mean of {len(paths)} checkpoints (--checkpoint={checkpoint})"
+    else:
+        source = {"checkpoint": record_path(paths[0]), "git_commit": config.get("git_commit")}
+        origin = paths[0]
+    out = save_pretrained(model, stats, config, output_dir, dtype, source=source,
+                          precision=precision)
+    size = os.path.getsize(os.path.join(out, WEIGHTS_FILE)) / 2 ** 20
+    return f"wrote {out} ({size:.1f} MB of {dtype} weights from {origin})"
 
 
 def main(argv):
@@ -31,24 +56,8 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     if not FLAGS.model_dir or not FLAGS.output_dir:
         raise app.UsageError("--model_dir and --output_dir are required")
-    try:
-        from cha_tf.loading import load_checkpoints
-        model, stats, config, paths = load_checkpoints(FLAGS.model_dir, FLAGS.checkpoint)
-    except (FileNotFoundError, ValueError) as e:
-        raise app.UsageError(f"--model_dir={FLAGS.model_dir}: {e}") from None
-    from cha_tf.run_config import last_checkpoint, record_path
-    if len(paths) > 1:
-        source = {"checkpoint": record_path(last_checkpoint(paths)),
-                  "averaged_checkpoints": [record_path(p) for p in paths],
-                  "git_commit": config.get("git_commit")}
-        origin = f"the mean of {len(paths)} checkpoints (--checkpoint={FLAGS.checkpoint})"
-    else:
-        source = {"checkpoint": record_path(paths[0]), "git_commit": config.get("git_commit")}
-        origin = paths[0]
-    out = save_pretrained(model, stats, config, FLAGS.output_dir, FLAGS.dtype, source=source,
-                          precision=FLAGS.precision)
-    size = os.path.getsize(os.path.join(out, WEIGHTS_FILE)) / 2 ** 20
-    print(f"wrote {out} ({size:.1f} MB of {FLAGS.dtype} weights from {origin})")
+    print(pretrained_from_run(FLAGS.model_dir, FLAGS.output_dir, FLAGS.checkpoint, FLAGS.dtype,
+                              FLAGS.precision))
     return 0
 
 

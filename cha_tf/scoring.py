@@ -5,7 +5,8 @@ the normalisation statistics it needs, the dataset it was trained on and the
 name the tables give it: a run's checkpoint or an average of its checkpoints
 (``from_run``), an exported SavedModel (``from_saved_model``) or the
 zero-velocity baseline (``zero_velocity``). The dataset rules (a model is
-scored on its own dataset unless asked otherwise) are ``dataset_to_score``.
+scored on its own dataset unless asked otherwise) are ``dataset_to_score``;
+``score`` computes what ``eval.py`` reports (``render_terminal``, ``write_reports``).
 """
 
 import dataclasses
@@ -14,7 +15,7 @@ import os
 from cha_tf.config import ConfigError
 
 __all__ = ["ScoringSource", "from_run", "from_saved_model", "from_litert", "zero_velocity", "dataset_to_score",
-           "holdout_warning"]
+           "holdout_warning", "score", "render_terminal", "write_reports"]
 
 
 @dataclasses.dataclass
@@ -149,3 +150,49 @@ def holdout_warning(source, model_dir, dataset):
                "files that cannot all be read back (a warm start's source is missing), "
                "perhaps the held-out ones")
             + ": this is not an error on unseen data")
+
+
+def score(source, dataset, zero_velocity_baseline=True):
+    """What ``eval.py`` reports of ``source`` on ``dataset``: ``(result, predictions,
+    baselines)``. ``result`` is ``data_utils.evaluate``'s (per window too) with the
+    out-of-range report of ``data_utils.ood`` and, for an average, its steps;
+    ``baselines`` holds zero-velocity on the same windows (``{}`` without it)."""
+    import data_utils
+    from data_utils import ood
+    result, predictions = data_utils.evaluate(source.predictor, dataset, model_name=source.name,
+                                              return_predictions=True, per_window=True)
+    result["out_of_distribution"] = ood.ood_report(dataset)
+    result["average_without_flagged"] = ood.average_without_flagged(
+        result, result["out_of_distribution"])
+    if source.averaged_steps:
+        result["averaged_steps"] = source.averaged_steps
+    baselines = {}
+    if zero_velocity_baseline:
+        zv = data_utils.evaluate(data_utils.zero_velocity_predictor, dataset,
+                                 model_name="zero-velocity")
+        baselines["zero-velocity"] = zv
+        result["baselines"] = {"zero_velocity": {"actions": zv["actions"], "average": zv["average"]}}
+    return result, predictions, baselines
+
+
+def render_terminal(result, baselines):
+    """The tables ``eval.py`` prints, then the out-of-range windows and the average
+    without them."""
+    from data_utils import ood, report
+    return report.render_terminal(result, baselines) + "\n" + ood.render_terminal(result)
+
+
+def write_reports(result, baselines, json_path=None, md_path=None):
+    """Write ``result`` as JSON and the markdown tables (each atomically, where given);
+    returns the paths written."""
+    import json
+    from data_utils import ood, report
+    from data_utils.files import atomic_write
+    written = []
+    for path, text in ((json_path, lambda: json.dumps(result, indent=1)),
+                       (md_path, lambda: report.render_markdown(result, baselines)
+                        + ood.render_markdown(result))):
+        if path:
+            atomic_write(path, text())
+            written.append(path)
+    return written

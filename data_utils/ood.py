@@ -16,7 +16,8 @@ windows, from the per-window errors ``evaluate(..., per_window=True)`` keeps.
 
 import numpy as np
 
-__all__ = ["THRESHOLD_SD", "RULE", "ood_report", "average_without_flagged", "render_markdown"]
+__all__ = ["THRESHOLD_SD", "RULE", "ood_report", "average_without_flagged", "render_markdown",
+           "render_terminal"]
 
 THRESHOLD_SD = 6.0
 
@@ -96,3 +97,24 @@ def render_markdown(result):
                   + ", ".join(f"{h} ms {v:.3f}" for h, v in zip(horizons, without["mean"]))
                   + ". The per-action errors in the table are those of the windows kept."]
     return "\n".join(lines) + "\n"
+
+
+def render_terminal(result):
+    """The flagged windows per action and, with any, the average without them
+    (the lines ``eval.py`` prints after its tables)."""
+    flagged = {a: e["flagged"] for a, e in result["out_of_distribution"]["actions"].items()
+               if e["flagged"]}
+    without = result["average_without_flagged"]
+
+    def listed(windows, total):
+        shown = ", ".join(map(str, windows[:8])) + (", ..." if len(windows) > 8 else "")
+        return f"{len(windows)} of {total} ({shown})"
+
+    lines = [f"out-of-range windows ({result['out_of_distribution']['rule']}): "
+             + ("; ".join(f"{a} {listed(w, result['actions'][a]['num_windows'])}"
+                          for a, w in flagged.items()) or "none")]
+    if flagged and without["mean"]:
+        lines.append(f"  average without them ({without['windows_left_out']} left out): "
+                     + ", ".join(f"{h}ms {v:.3f}"
+                                 for h, v in zip(result["horizons_ms"], without["mean"])))
+    return "\n".join(lines)

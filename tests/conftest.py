@@ -72,13 +72,32 @@ def synthetic_dataset():
     return data_utils.load_dataset("synthetic")
 
 
-def run_script(args, timeout=600, env=None, check=True):
-    """Run a script of the project in a subprocess; returns CompletedProcess."""
+_RUNNER = []
+
+
+def _script_runner():
+    if not _RUNNER:
+        import atexit
+        from script_runner import ScriptRunner
+        _RUNNER.append(ScriptRunner(ROOT))
+        atexit.register(_RUNNER[0].close)
+    return _RUNNER[0]
+
+
+def run_script(args, timeout=600, env=None, check=True, fresh=False):
+    """Run ``python ARGS`` from the repository root; returns CompletedProcess.
+
+    A fork of a server that imported TensorFlow once (``script_runner``), unless
+    ``fresh`` (a new Python: for tests of what a script imports or prints while
+    TensorFlow loads), ``env`` is given, or ``CHA_TEST_FRESH=1``."""
     full_env = dict(os.environ)
     full_env.update(env or {})
     full_env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-    proc = subprocess.run([sys.executable] + list(args), cwd=ROOT, capture_output=True,
-                          text=True, timeout=timeout, env=full_env)
+    if fresh or env or os.environ.get("CHA_TEST_FRESH") == "1":
+        proc = subprocess.run([sys.executable] + list(args), cwd=ROOT, capture_output=True,
+                              text=True, timeout=timeout, env=full_env)
+    else:
+        proc = _script_runner().run(args, full_env, timeout)
     if check and proc.returncode != 0:
         raise AssertionError(
             f"{' '.join(args)} exited {proc.returncode}\nstdout:\n{proc.stdout[-4000:]}\n"

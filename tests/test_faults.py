@@ -288,15 +288,17 @@ def test_truncated_checkpoint_is_named_by_eval_and_export(run_copy, tmp_path):
     with open(newest, "r+b") as f:
         f.truncate(100)
     before = _checksums(run_copy)
+    lines = []
     for command in (["eval.py", f"--model_dir={run_copy}"],
                     ["-m", "cha_tf.export", f"--model_dir={run_copy}",
                      f"--export_dir={tmp_path / 'export'}"]):
-        line = _error_line(run_script(command, check=False))
-        assert "checkpoints/ckpt-12 is unreadable" in line, line
-        assert "the previous readable one is step 8 (--checkpoint=8)" in line, line
+        lines.append(_error_line(run_script(command, check=False)))
+        assert "checkpoints/ckpt-12 is unreadable" in lines[-1], lines[-1]
+        assert "the previous readable one is step 8 (--checkpoint=8)" in lines[-1], lines[-1]
     line = _error_line(run_script(["tools/publish_run.py", f"--model_dir={run_copy}",
                                    f"--output_dir={tmp_path / 'published'}"], check=False))
-    assert "eval.py: " in line and "checkpoints/ckpt-12 is unreadable" in line, line
+    # The loader's line, as eval.py gives it for the step publish_run resolved (12).
+    assert line.startswith(lines[0].split(" (")[0]) and "is unreadable" in line, line
     assert _checksums(run_copy) == before
     assert not os.path.exists(tmp_path / "export" / "1")
     assert not os.path.exists(tmp_path / "published")

@@ -120,14 +120,12 @@ def test_failed_publish_removes_the_pretrained_folder_it_made(tiny_run, tmp_path
     import publish_run
     from absl import app, flags
     out, pre = str(tmp_path / "results"), str(tmp_path / "pretrained")
-    real_run = publish_run._run
 
-    def failing_eval(args):
-        if args[0] == "eval.py":
-            raise app.Error("eval.py failed (simulated)")
-        return real_run(args)
+    def failing_eval(tmp, source_dir, checkpoint, precision):
+        assert os.path.isdir(pre) and source_dir == os.path.abspath(pre)  # made before scoring
+        raise app.Error("scoring failed (simulated)")
 
-    monkeypatch.setattr(publish_run, "_run", failing_eval)
+    monkeypatch.setattr(publish_run, "_evaluate_into", failing_eval)
     flags.FLAGS(["publish_run", f"--model_dir={tiny_run}", f"--output_dir={out}",
                  f"--pretrained_dir={pre}"])
     try:

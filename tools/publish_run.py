@@ -9,8 +9,9 @@ Writes, into ``--output_dir`` (built in a temporary folder next to it and
 swapped in only when everything succeeded, so a failure leaves the previous
 results untouched):
 
-- ``eval_srnn8.json/.md/.txt`` and ``eval_256.json/.md`` from ``eval.py``;
-- ``plots/``: ``eval.py``'s error-versus-horizon plot and skeleton strips;
+- ``eval_srnn8.json/.md/.txt`` and ``eval_256.json/.md``: what ``eval.py`` writes
+  and prints for each protocol;
+- ``plots/``: ``eval.py --plot_dir``'s error-versus-horizon plot and skeleton strips;
 - ``training_curves.png``: loss and the periodic test error against the step
   (``data_utils.plots.plot_training_curves``), beside the ``--compare`` runs;
 - ``metrics.jsonl``, ``eval_history.jsonl``: the run's own logs;
@@ -18,16 +19,17 @@ results untouched):
   the average errors beside zero-velocity.
 
 With ``--pretrained_dir`` the checkpoint is first written as a float16
-pretrained folder (``python -m cha_tf.pretrained``, which refuses an existing
+pretrained folder (as ``python -m cha_tf.pretrained``, which refuses an existing
 folder), the published numbers are those of the shipped weights, and the
 folder gets its ``eval_srnn8.json/.md``.
-Only wires flags to ``eval.py``, ``cha_tf.pretrained`` and ``data_utils``.
+Only wires flags to library calls: ``cha_tf.pretrained.pretrained_from_run``,
+``cha_tf.scoring`` (what ``eval.py`` computes, with one loaded model for both
+protocols) and ``data_utils``.
 """
 
 import json
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 
@@ -41,6 +43,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from cha_tf import run_config, run_dir  # noqa: E402  (light: TensorFlow loads inside its functions)
+from cha_tf.pretrained import pretrained_from_run  # noqa: E402
+from data_utils.files import atomic_write  # noqa: E402
 
 _MODEL_DIR = flags.DEFINE_string("model_dir", None, "The train.py run directory.")
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "The dataset's .zip archive or folder "
@@ -75,18 +79,6 @@ def _project_path(path):
     """``_record_path(path)``, saying so when it is outside the project."""
     recorded = _record_path(path)
     return f"{recorded} (outside the project)" if os.path.isabs(recorded) else recorded
-
-
-def _run(args):
-    print("+", " ".join(args), flush=True)
-    proc = subprocess.run([sys.executable] + args, cwd=ROOT, capture_output=True, text=True)
-    errors = [line[len("error: "):] for line in proc.stderr.splitlines()
-              if line.startswith("error: ")]
-    if proc.returncode == 2 and errors:  # an expected error of the child: its one line
-        raise app.UsageError(f"{args[0] if args[0] != '-m' else args[1]}: {errors[-1]}")
-    if proc.returncode != 0:
-        raise app.Error(f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return proc.stdout
 
 
 def _run_record(run_dir):
@@ -192,19 +184,39 @@ def _selected(model_dir):
     return config, steps, ckpt_path, str(run_config.checkpoint_step(ckpt_path)), selection
 
 
-def _evaluate_into(tmp, source, ckpt_flag, precision):
-    """``eval.py`` on both protocols into ``tmp`` (plots with the paper's 8 windows)."""
+def _evaluate_into(tmp, source_dir, checkpoint, precision):
+    """Score the weights under both protocols into ``tmp``, as ``eval.py`` would
+    (``cha_tf.scoring``; plots with the paper's 8 windows); returns the source."""
+    import data_utils
+    from cha_tf import scoring
+    from data_utils import plots
+    source = scoring.from_run(source_dir, checkpoint, precision)
+    loaded = f"loaded {source.loaded} ({source.trained_on}, {source.num_dims} dims)"
+    print(loaded, flush=True)
+    actions = [a.strip() for a in _PLOT_ACTIONS.value.split(",") if a.strip()]
     for protocol in ("srnn8", "256"):
-        extra = ([f"--plot_dir={tmp}/plots", f"--plot_actions={_PLOT_ACTIONS.value}",
-                  "--plot_windows=0"] if protocol == "srnn8" else [])
-        data = [f"--data_dir={_DATA_DIR.value}"] if _DATA_DIR.value else []
-        text = _run(["eval.py", f"--model_dir={source}", f"--protocol={protocol}"] + data
-                    + [f"--output_json={tmp}/eval_{protocol}.json",
-                       f"--output_md={tmp}/eval_{protocol}.md"] + ckpt_flag + extra
-                    + precision)
+        dataset = data_utils.load_dataset(scoring.dataset_to_score(source), _DATA_DIR.value,
+                                          protocol=protocol, stats=source.stats,
+                                          load_train=False)
+        result, predictions, baselines = scoring.score(source, dataset)
+        text = scoring.render_terminal(result, baselines)
+        scoring.write_reports(result, baselines, os.path.join(tmp, f"eval_{protocol}.json"),
+                              os.path.join(tmp, f"eval_{protocol}.md"))
+        print(f"scored {protocol}: average {_rounded(result['average']['mean'])}", flush=True)
         if protocol == "srnn8":
-            with open(os.path.join(tmp, "eval_srnn8.txt"), "w") as f:
-                f.write(text)
+            atomic_write(os.path.join(tmp, "eval_srnn8.txt"), f"{loaded}\n{text}\n")
+            try:
+                _, warnings = plots.plot_scored(os.path.join(tmp, "plots"), dataset, result,
+                                                predictions, baselines, actions, [0], protocol)
+            except ValueError as e:
+                raise app.UsageError(f"--plot_actions: {e}") from None
+            for warning in warnings:
+                print(f"warning: {warning}", file=sys.stderr)
+    return source
+
+
+def _rounded(values):
+    return " ".join(f"{v:.3f}" for v in values)
 
 
 def _run_json(tmp, model_dir, config, ckpt_path, step, averaged, selection, source, scratch):
@@ -281,12 +293,12 @@ def main(argv):
     averaged = ([_record_path(run_config.checkpoint_path(model_dir, s)) for s in steps]
                 if len(steps) > 1 else [])
     source, created, scratch = model_dir, None, None
-    precision = [f"--precision={_PRECISION.value}"] if _PRECISION.value else []
     checkpoint_arg = ",".join(map(str, steps)) if averaged else step
+    from cha_tf.runtime import set_threads
+    set_threads(workload="inference")  # before any TensorFlow work
     if _PRETRAINED_DIR.value:
-        _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
-              f"--checkpoint={checkpoint_arg}", f"--output_dir={_PRETRAINED_DIR.value}"]
-             + precision)
+        print(pretrained_from_run(model_dir, _PRETRAINED_DIR.value, checkpoint_arg,
+                                  precision=_PRECISION.value), flush=True)
         source = created = os.path.abspath(_PRETRAINED_DIR.value)
     output = os.path.abspath(_OUTPUT_DIR.value)
     os.makedirs(os.path.dirname(output), exist_ok=True)
@@ -296,11 +308,9 @@ def main(argv):
             # The mean weights, at full precision, in a scratch folder removed at the end.
             scratch = tempfile.mkdtemp(prefix="cha-averaged-")
             source = os.path.join(scratch, os.path.basename(model_dir) + "_averaged")
-            _run(["-m", "cha_tf.pretrained", f"--model_dir={model_dir}",
-                  f"--checkpoint={checkpoint_arg}", f"--output_dir={source}", "--dtype=float32"]
-                 + precision)
-        _evaluate_into(tmp, source, [] if source != model_dir else [f"--checkpoint={step}"],
-                       precision)
+            print(pretrained_from_run(model_dir, source, checkpoint_arg, dtype="float32",
+                                      precision=_PRECISION.value), flush=True)
+        _evaluate_into(tmp, source, step if source == model_dir else None, _PRECISION.value)
         for name in ("metrics.jsonl", "eval_history.jsonl"):
             if os.path.isfile(os.path.join(model_dir, name)):
                 shutil.copy(os.path.join(model_dir, name), os.path.join(tmp, name))
