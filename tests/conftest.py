@@ -84,16 +84,42 @@ def _script_runner():
     return _RUNNER[0]
 
 
+# Variables read while Python, TensorFlow or Keras load: a run that sets one needs a
+# new Python (a fork of the script server has loaded them already).
+_IMPORT_TIME_ENV = ("PYTHON", "TF_CPP", "TF_ENABLE", "KERAS", "CUDA", "XLA", "OMP", "MKL",
+                    "OPENBLAS")
+
+
+def _fresh(env, fresh):
+    return (fresh or os.environ.get("CHA_TEST_FRESH") == "1"
+            or any(k.startswith(_IMPORT_TIME_ENV) for k in env or {}))
+
+
+def script_env(env=None):
+    full_env = dict(os.environ)
+    full_env.update(env or {})
+    full_env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    return full_env
+
+
+def popen_script(args, env=None, fresh=False):
+    """``subprocess.Popen([python] + ARGS, stdout=PIPE, stderr=STDOUT, text=True)``
+    from the repository root (a fork of the script server, as ``run_script``)."""
+    if _fresh(env, fresh):
+        return subprocess.Popen([sys.executable] + list(args), cwd=ROOT, env=script_env(env),
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return _script_runner().popen(args, script_env(env))
+
+
 def run_script(args, timeout=600, env=None, check=True, fresh=False):
     """Run ``python ARGS`` from the repository root; returns CompletedProcess.
 
     A fork of a server that imported TensorFlow once (``script_runner``), unless
     ``fresh`` (a new Python: for tests of what a script imports or prints while
-    TensorFlow loads), ``env`` is given, or ``CHA_TEST_FRESH=1``."""
-    full_env = dict(os.environ)
-    full_env.update(env or {})
-    full_env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-    if fresh or env or os.environ.get("CHA_TEST_FRESH") == "1":
+    TensorFlow loads), ``env`` sets a variable read while they load, or
+    ``CHA_TEST_FRESH=1``."""
+    full_env = script_env(env)
+    if _fresh(env, fresh):
         proc = subprocess.run([sys.executable] + list(args), cwd=ROOT, capture_output=True,
                               text=True, timeout=timeout, env=full_env)
     else:

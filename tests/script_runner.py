@@ -15,9 +15,11 @@ checks what a script imports, or what TensorFlow prints while it loads, asks
 process (variables TensorFlow reads while it loads). ``CHA_TEST_FRESH=1`` runs every
 script fresh.
 
-Protocol: the client writes one JSON line per run (``args``, ``env``, ``cwd``,
-``stdout``, ``stderr`` file paths); the server answers ``{"pid": N}`` when the fork
-starts and ``{"returncode": N}`` when it ends (negative: killed by that signal).
+Protocol: the client writes one JSON line per run (``id``, ``args``, ``env``,
+``cwd``, ``stdout``, ``stderr`` file paths); the server answers ``{"id", "pid"}``
+when the fork starts and ``{"id", "returncode"}`` when it ends (negative: killed by
+that signal). Several runs may go at once (``ScriptRunner.popen``: a trainer that
+a test signals while it runs, or two workers of one cluster).
 """
 
 import json
@@ -26,7 +28,9 @@ import select
 import signal
 import subprocess
 import sys
+import shutil
 import tempfile
+import time
 
 PRELOAD = ("tensorflow", "keras", "numpy", "absl.flags", "absl.app", "data_utils",
            "data_utils.plots", "cha_tf", "cha_tf.model", "cha_tf.training",
@@ -77,9 +81,12 @@ def _child(request):
     numpy.random.seed()  # as a fresh process: not the server's state (`random` reseeds itself)
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
+    opened = {}  # one open file for both streams where they share a path (merged)
     for fd, path in ((1, request["stdout"]), (2, request["stderr"])):
-        out = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        os.dup2(out, fd)
+        if path not in opened:
+            opened[path] = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(opened[path], fd)
+    for out in opened.values():
         os.close(out)
     os.environ.clear()
     os.environ.update(request["env"])
@@ -97,23 +104,36 @@ def _child(request):
 
 
 def serve():
-    """The server's loop: read a request, fork, report the pid and the status."""
+    """The server's loop: fork for each request (several may run at once), report
+    each fork's pid when it starts and its status when it ends."""
     import importlib
     for name in PRELOAD:
         importlib.import_module(name)
     answers = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
     answers.write(json.dumps({"ready": True}) + "\n")
-    for line in sys.stdin:
-        request = json.loads(line)
-        pid = os.fork()
-        if pid == 0:
-            answers.close()
-            _child(request)
-        answers.write(json.dumps({"pid": pid}) + "\n")
-        _, status = os.waitpid(pid, 0)
-        code = os.waitstatus_to_exitcode(status)
-        answers.write(json.dumps({"returncode": code}) + "\n")
+    pending, running, open_ = b"", {}, True
+    while open_ or running:
+        if open_ and select.select([0], [], [], 0.05)[0]:
+            chunk = os.read(0, 65536)
+            open_, pending = bool(chunk), pending + chunk
+            while b"\n" in pending:
+                line, pending = pending.split(b"\n", 1)
+                request = json.loads(line)
+                pid = os.fork()
+                if pid == 0:
+                    answers.close()
+                    _child(request)
+                running[pid] = request["id"]
+                answers.write(json.dumps({"id": request["id"], "pid": pid}) + "\n")
+        elif not open_:
+            time.sleep(0.05)
+        while running:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+            if not pid:
+                break
+            answers.write(json.dumps({"id": running.pop(pid),
+                                      "returncode": os.waitstatus_to_exitcode(status)}) + "\n")
 
 
 # ---------------------------------------------------------------- the client
@@ -123,6 +143,8 @@ class ScriptRunner:
     def __init__(self, root):
         self.root = root
         self.server = None
+        self._next_id = 0
+        self._answers = {}  # request id -> {"pid": N, "returncode": N}
 
     def _start(self):
         env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL=os.environ.get("TF_CPP_MIN_LOG_LEVEL", "2"))
@@ -130,40 +152,122 @@ class ScriptRunner:
             [sys.executable, os.path.abspath(__file__)], cwd=self.root, env=env,
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
             text=True, bufsize=1)
-        if json.loads(self._answer(600) or "{}").get("ready") is not True:
+        ready, _, _ = select.select([self.server.stdout], [], [], 600)
+        if not ready or json.loads(self.server.stdout.readline() or "{}").get("ready") is not True:
             raise RuntimeError("the test script server did not start")
 
-    def _answer(self, timeout):
+    def _collect(self, timeout):
+        """Read the server's answers for up to ``timeout`` s (at least one if any comes)."""
         ready, _, _ = select.select([self.server.stdout], [], [], timeout)
-        return self.server.stdout.readline() if ready else None
+        if ready:
+            answer = json.loads(self.server.stdout.readline())
+            self._answers.setdefault(answer.pop("id"), {}).update(answer)
+
+    def _wait_for(self, request_id, key, timeout):
+        """The ``key`` of a request's answer (None after ``timeout`` s)."""
+        deadline = time.monotonic() + timeout
+        while key not in self._answers.get(request_id, {}):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self._collect(left)
+        return self._answers[request_id][key]
+
+    def start(self, args, env, stdout, stderr):
+        """Fork ``python ARGS`` writing to the files ``stdout`` and ``stderr`` (the same
+        path for both: merged); returns ``(request id, pid)``."""
+        if self.server is None or self.server.poll() is not None:
+            self._start()
+        self._next_id += 1
+        request = dict(id=self._next_id, args=list(args), env=env, cwd=self.root,
+                       stdout=stdout, stderr=stderr)
+        self.server.stdin.write(json.dumps(request) + "\n")
+        self.server.stdin.flush()
+        return self._next_id, self._wait_for(self._next_id, "pid", 60)
+
+    def returncode(self, request_id, timeout):
+        """The exit status of a started run (None while it runs past ``timeout`` s)."""
+        return self._wait_for(request_id, "returncode", timeout)
 
     def run(self, args, env, timeout):
         """``subprocess.run([python] + args, cwd=root, capture_output=True,
         text=True, timeout=timeout, env=env)``, through a fork of the server."""
-        if self.server is None or self.server.poll() is not None:
-            self._start()
         with tempfile.TemporaryDirectory(prefix="cha_tf_run_") as tmp:
             out, err = os.path.join(tmp, "stdout"), os.path.join(tmp, "stderr")
-            request = dict(args=list(args), env=env, cwd=self.root, stdout=out, stderr=err)
-            self.server.stdin.write(json.dumps(request) + "\n")
-            self.server.stdin.flush()
-            pid = json.loads(self._answer(60))["pid"]
-            answer = self._answer(timeout)
-            if answer is None:
+            request_id, pid = self.start(args, env, out, err)
+            code = self.returncode(request_id, timeout)
+            if code is None:
                 os.killpg(pid, signal.SIGKILL)
-                self._answer(60)
+                self.returncode(request_id, 60)
             with open(out) as f_out, open(err) as f_err:
                 stdout, stderr = f_out.read(), f_err.read()
-            if answer is None:
-                raise subprocess.TimeoutExpired([sys.executable] + list(args), timeout,
-                                                stdout, stderr)
-            code = json.loads(answer)["returncode"]
+            self._answers.pop(request_id, None)
+        if code is None:
+            raise subprocess.TimeoutExpired([sys.executable] + list(args), timeout, stdout, stderr)
         return subprocess.CompletedProcess([sys.executable] + list(args), code, stdout, stderr)
+
+    def popen(self, args, env):
+        """``subprocess.Popen([python] + args, stdout=PIPE, stderr=STDOUT, text=True)``'s
+        uses in the tests, through a fork of the server (``ForkedProcess``)."""
+        return ForkedProcess(self, args, env)
 
     def close(self):
         if self.server is not None and self.server.poll() is None:
             self.server.stdin.close()
-            self.server.wait(timeout=60)
+            self.server.wait(timeout=600)
+
+
+class ForkedProcess:
+    """A forked run whose merged output is read as it is written: ``pid``,
+    ``stdout`` (iterate over its lines), ``send_signal``, ``kill``, ``poll``,
+    ``wait``, ``communicate`` and ``returncode`` as ``subprocess.Popen``'s."""
+
+    def __init__(self, runner, args, env):
+        self._runner, self.args = runner, [sys.executable] + list(args)
+        self._tmp = tempfile.mkdtemp(prefix="cha_tf_popen_")
+        path = os.path.join(self._tmp, "output")
+        open(path, "w").close()  # readable before the fork writes to it
+        self._id, self.pid = runner.start(args, env, path, path)
+        self._file = open(path)
+        self.returncode = None
+        self.stdout = iter(self._readline, "")
+
+    def _readline(self):
+        """The next line, waiting for the process to write it ('' once it ended)."""
+        line = ""
+        while True:
+            line += self._file.readline()
+            if line.endswith("\n"):
+                return line
+            if self.poll() is not None:
+                return line + self._file.read()
+            time.sleep(0.02)
+
+    def poll(self):
+        if self.returncode is None:
+            self.returncode = self._runner.returncode(self._id, 0)
+        return self.returncode
+
+    def wait(self, timeout=600):
+        if self.returncode is None:
+            self.returncode = self._runner.returncode(self._id, timeout)
+            if self.returncode is None:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+        return self.returncode
+
+    def communicate(self, timeout=600):
+        self.wait(timeout)
+        rest = self._file.read()
+        self._file.close()
+        shutil.rmtree(self._tmp, ignore_errors=True)
+        return rest, None
+
+    def send_signal(self, sig):
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def kill(self):
+        self.send_signal(signal.SIGKILL)
 
 
 if __name__ == "__main__":

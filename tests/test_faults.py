@@ -18,7 +18,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_script, tiny_trainer
+from conftest import ROOT, popen_script, run_script, tiny_trainer
 
 TINY = ["--dataset=synthetic", "--rollout=loop", "--filters=4,8,8", "--feature_units=8",
         "--decoder_units=8", "--batch=8", "--lr=1e-3", "--log_every=1", "--eval_every=0"]
@@ -152,8 +152,7 @@ def test_unreadable_newest_checkpoint_is_set_aside_not_written_over(run_copy,
 def test_a_second_trainer_on_the_same_directory_is_refused(run_copy):
     args = ["train.py"] + TINY + [f"--model_dir={run_copy}", "--iterations=100000",
                                   "--checkpoint_every=0"]
-    first = subprocess.Popen([sys.executable] + args, cwd=ROOT, stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True)
+    first = popen_script(args)
     try:
         for line in first.stdout:
             if line.startswith("step "):
@@ -203,11 +202,10 @@ def test_kill_9_during_checkpoint_writes_resumes_bit_identical(tmp_path):
     plain = str(tmp_path / "plain")
     run_script(["train.py"] + args + [f"--model_dir={plain}"])
     killed = str(tmp_path / "killed")
-    command = [sys.executable, "train.py"] + args + [f"--model_dir={killed}"]
+    command = ["train.py"] + args + [f"--model_dir={killed}"]
     rng = np.random.RandomState(0)
     for target in (5, 13):
-        proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True)
+        proc = popen_script(command)
         for line in proc.stdout:
             if line.startswith("step ") and int(line.split()[1].split("/")[0]) >= target:
                 break

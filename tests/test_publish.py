@@ -41,8 +41,9 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
 
     # Republishing another checkpoint replaces the folder as a whole; --precision
     # reaches eval.py.
+    # (--plot_actions= : no skeleton strip or GIF, ~10 s each, where none is looked at)
     run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={out}",
-                "--precision=mixed_bfloat16"])
+                "--precision=mixed_bfloat16", "--plot_actions="])
     record = json.load(open(os.path.join(out, "run.json")))
     assert record["iterations"] == 12 and ", float16" not in record["model"]
     assert record["eval_precision"] == "mixed_bfloat16"
@@ -53,7 +54,7 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     # scratch folder that is removed), the run counted to the last of them.
     swa = str(tmp_path / "swa")
     run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={swa}",
-                "--checkpoint=12,6"])
+                "--checkpoint=12,6", "--plot_actions="])
     record = json.load(open(os.path.join(swa, "run.json")))
     assert record["iterations"] == record["iterations_this_run"] == 12
     assert [os.path.basename(p) for p in record["averaged_checkpoints"]] == ["ckpt-12", "ckpt-6"]
@@ -71,7 +72,7 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     assert publish_run._averaged_point(out, "single") == {}  # one checkpoint: its curve has it
     assert publish_run._averaged_point(tiny_run, "run") == {}
     run_script(["tools/publish_run.py", f"--model_dir={tiny_run}",
-                f"--output_dir={tmp_path / 'beside'}", f"--compare={swa}"])
+                f"--output_dir={tmp_path / 'beside'}", f"--compare={swa}", "--plot_actions="])
     proc = run_script(["tools/publish_run.py", f"--model_dir={tiny_run}", f"--output_dir={swa}",
                        "--checkpoint=6,7"], check=False)
     assert proc.returncode != 0 and "available steps" in proc.stderr

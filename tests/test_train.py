@@ -5,14 +5,12 @@ import json
 import os
 import signal
 import socket
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_script, tiny_trainer
+from conftest import popen_script, run_script, tiny_trainer
 
 pytestmark = pytest.mark.slow
 
@@ -34,9 +32,7 @@ def _latest(model_dir, sub="checkpoints"):
 
 
 def _popen(args, env=None):
-    full_env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="2", **(env or {}))
-    return subprocess.Popen([sys.executable, "train.py"] + args, cwd=ROOT, env=full_env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return popen_script(["train.py"] + args, env=env)
 
 
 def _wait_for_step(proc, step, timeout=600):
@@ -583,7 +579,7 @@ def test_validation_split_is_scored_and_selects_a_step(tmp_path, tiny_run):
     assert "validation split (S11 held out of training)" in open(md).read()
     published = str(tmp_path / "published")
     run_script(["tools/publish_run.py", f"--model_dir={d}", f"--output_dir={published}",
-                "--checkpoint=best_validation"])
+                "--checkpoint=best_validation", "--plot_actions="])  # no strip / GIF to look at
     record = json.load(open(os.path.join(published, "run.json")))
     assert record["checkpoint_selection"]["step"] == best == record["iterations_this_run"]
     assert record["checkpoint_selection"]["holdout"] == "S11"
