@@ -19,16 +19,16 @@ def pytest_configure(config):
         os.environ["CHA_CACHE_DIR"] = tempfile.mkdtemp(prefix="cha_tf_test_cache_")
 
 
-# The longest tests (1.5-4 minutes each on a 2-core machine), started first so that
+# The longest tests (1-1.5 minutes each on a 2-core machine), started first so that
 # pytest-xdist's workers do not end on one of them alone (the last full run did:
 # test_validation_split_is_scored_and_selects_a_step ran its 4 minutes on one core).
 LONGEST_FIRST = (
     "test_validation_split_is_scored_and_selects_a_step",
-    "test_publish_writes_everything_and_replaces_previous_results",
-    "test_warm_start_from_a_run_and_from_a_pretrained_folder",
     "test_export_serves_raw_frames_like_the_keras_model",
+    "test_warm_start_from_a_run_and_from_a_pretrained_folder",
     "test_kill_9_during_checkpoint_writes_resumes_bit_identical",
-    "test_evaluated_steps_stay_loadable_beyond_the_recent_checkpoints",
+    "test_mixed_bfloat16_precision",
+    "test_training_fractions_use_the_all_core_matmul_rate",
 )
 
 

@@ -277,3 +277,23 @@ def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path, monkeypatch):
                              points={"mean": (1, [160], [0.3])})
     with pytest.raises(ValueError, match="no runs"):
         plot_training_curves(str(tmp_path / "y.png"), {})
+
+
+def test_scripts_hide_tensorflows_start_up_lines_unless_asked(tiny_run):
+    """TensorFlow's C++ start-up lines (CPU feature notices, absl's pre-init warning)
+    are not shown by default (``cha_tf.cli``); a user's TF_CPP_MIN_LOG_LEVEL shows them."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    command = [sys.executable, "eval.py", f"--model_dir={tiny_run}", "--actions=walking"]
+    noisy = ("cpu_feature_guard", "oneDNN", "absl::InitializeLog", "I0000 ", "W0000 ")
+    quiet = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True,
+                           timeout=300)
+    assert quiet.returncode == 0, quiet.stderr[-2000:]
+    assert not [line for line in quiet.stderr.splitlines() if any(n in line for n in noisy)], \
+        quiet.stderr
+    shown = subprocess.run(command, cwd=ROOT, env=dict(env, TF_CPP_MIN_LOG_LEVEL="0"),
+                           capture_output=True, text=True, timeout=300)
+    assert any(n in shown.stderr for n in noisy), shown.stderr[-2000:]
