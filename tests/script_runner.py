@@ -212,9 +212,20 @@ class ScriptRunner:
         return ForkedProcess(self, args, env)
 
     def close(self):
-        if self.server is not None and self.server.poll() is None:
-            self.server.stdin.close()
-            self.server.wait(timeout=600)
+        """Stop the server; a fork still running (a failed test's trainer) is killed."""
+        if self.server is None or self.server.poll() is not None:
+            return
+        for answer in self._answers.values():
+            if "pid" in answer and "returncode" not in answer:
+                try:
+                    os.killpg(answer["pid"], signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        self.server.stdin.close()
+        try:
+            self.server.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.server.kill()
 
 
 class ForkedProcess:
@@ -253,13 +264,13 @@ class ForkedProcess:
             self.returncode = self._runner.returncode(self._id, timeout)
             if self.returncode is None:
                 raise subprocess.TimeoutExpired(self.args, timeout)
+        shutil.rmtree(self._tmp, ignore_errors=True)  # the open file stays readable
         return self.returncode
 
     def communicate(self, timeout=600):
         self.wait(timeout)
         rest = self._file.read()
         self._file.close()
-        shutil.rmtree(self._tmp, ignore_errors=True)
         return rest, None
 
     def send_signal(self, sig):

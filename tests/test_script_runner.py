@@ -37,3 +37,31 @@ def test_a_run_past_its_timeout_is_killed():
         run_script(["-c", "import time; print('started', flush=True); time.sleep(60)"],
                    timeout=2)
     assert run_script(["-c", "print('next')"]).stdout == "next\n"  # the server goes on
+
+
+def test_popen_streams_lines_takes_signals_and_close_kills_what_is_left(tmp_path):
+    import os
+    import signal
+
+    from conftest import ROOT, script_env
+    from script_runner import ScriptRunner
+    runner = ScriptRunner(ROOT)
+    loop = ("import signal, sys, time\n"
+            "signal.signal(signal.SIGTERM, lambda *a: (print('got SIGTERM', flush=True), "
+            "sys.exit(0)))\n"
+            "for i in range(600):\n"
+            "    print(f'line {i}', flush=True); print('err', file=sys.stderr, flush=True)\n"
+            "    time.sleep(0.05)\n")
+    try:
+        proc = runner.popen(["-c", loop], script_env())
+        assert next(proc.stdout) == "line 0\n" and proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        rest, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0 and rest.rstrip().endswith("got SIGTERM")
+        left = runner.popen(["-c", loop], script_env())  # never waited for
+        assert next(left.stdout).startswith("line")
+    finally:
+        runner.close()
+    assert runner.server.poll() is not None
+    with pytest.raises(ProcessLookupError):
+        os.kill(left.pid, 0)
