@@ -9,11 +9,11 @@ sends fd 1 and 2 to files, and runs the script as ``__main__`` (``runpy``). Its 
 status is the script's. The fork holds no TensorFlow runtime (the server never made
 one), so each run starts its own, as a fresh process does.
 
-What differs from a fresh process: the modules are already imported (a test that
+What differs from a fresh process: the modules are already imported. A test that
 checks what a script imports, or what TensorFlow prints while it loads, asks
-``run_script(..., fresh=True)``) and a script run with ``env=`` always gets a fresh
-process (variables TensorFlow reads while it loads). ``CHA_TEST_FRESH=1`` runs every
-script fresh.
+``run_script(..., fresh=True)``; a run whose ``env=`` sets a variable read while
+Python, TensorFlow or Keras load gets a fresh process (``conftest._fresh``);
+``CHA_TEST_FRESH=1`` runs every script fresh.
 
 Protocol: the client writes one JSON line per run (``id``, ``args``, ``env``,
 ``cwd``, ``stdout``, ``stderr`` file paths); the server answers ``{"id", "pid"}``
@@ -27,8 +27,8 @@ import os
 import select
 import signal
 import subprocess
-import sys
 import shutil
+import sys
 import tempfile
 import time
 
@@ -81,6 +81,7 @@ def _child(request):
     numpy.random.seed()  # as a fresh process: not the server's state (`random` reseeds itself)
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
+    os.close(null)
     opened = {}  # one open file for both streams where they share a path (merged)
     for fd, path in ((1, request["stdout"]), (2, request["stderr"])):
         if path not in opened:
@@ -157,20 +158,21 @@ class ScriptRunner:
             raise RuntimeError("the test script server did not start")
 
     def _collect(self, timeout):
-        """Read the server's answers for up to ``timeout`` s (at least one if any comes)."""
+        """Read one of the server's answers, waiting up to ``timeout`` s; whether one came."""
         ready, _, _ = select.select([self.server.stdout], [], [], timeout)
         if ready:
             answer = json.loads(self.server.stdout.readline())
             self._answers.setdefault(answer.pop("id"), {}).update(answer)
+        return bool(ready)
 
     def _wait_for(self, request_id, key, timeout):
-        """The ``key`` of a request's answer (None after ``timeout`` s)."""
+        """The ``key`` of a request's answer (None after ``timeout`` s; with 0, the
+        answers already sent are read, so a poll sees a run that ended)."""
         deadline = time.monotonic() + timeout
         while key not in self._answers.get(request_id, {}):
             left = deadline - time.monotonic()
-            if left <= 0:
+            if not self._collect(max(left, 0)) and left <= 0:
                 return None
-            self._collect(left)
         return self._answers[request_id][key]
 
     def start(self, args, env, stdout, stderr):

@@ -65,3 +65,14 @@ def test_popen_streams_lines_takes_signals_and_close_kills_what_is_left(tmp_path
     assert runner.server.poll() is not None
     with pytest.raises(ProcessLookupError):
         os.kill(left.pid, 0)
+
+
+def test_popen_output_read_to_its_end_ends_when_the_run_does():
+    """Iterating a forked run's output to the end stops once it exited (a test that
+    waits for a line the run never prints then fails instead of hanging)."""
+    from conftest import popen_script
+    proc = popen_script(["-c", "import sys; print('one'); print('two', file=sys.stderr); "
+                               "sys.stdout.write('no newline'); sys.exit(4)"])
+    assert list(proc.stdout) in (["one\n", "two\n", "no newline"],
+                                 ["two\n", "one\n", "no newline"])
+    assert proc.poll() == 4
