@@ -112,7 +112,7 @@ def _source():
     if _SAVED_MODEL.value:
         return scoring.from_saved_model(_SAVED_MODEL.value)
     source = scoring.from_run(_MODEL_DIR.value, _CHECKPOINT.value, _PRECISION.value)
-    print(f"loaded {source.loaded} ({source.trained_on}, {source.num_dims} dims)", flush=True)
+    print(source.loaded_line(), flush=True)
     return source
 
 

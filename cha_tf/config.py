@@ -13,6 +13,7 @@ that ``config.json`` records under ``"flags"`` and resume checks compare.
 Pure Python: no TensorFlow is imported here.
 """
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -22,13 +23,23 @@ from data_utils.datasets import DATASETS, TRAIN_PHASES
 from data_utils.normalization import STATS_WEIGHTINGS
 from data_utils.windows import PROTOCOLS
 
-__all__ = ["ConfigError", "DataConfig", "ModelConfig", "OptimizationConfig", "RuntimeConfig",
-           "TrainConfig"]
+__all__ = ["ConfigError", "flag_error", "DataConfig", "ModelConfig", "OptimizationConfig",
+           "RuntimeConfig", "TrainConfig"]
 
 
 class ConfigError(ValueError):
     """Settings that contradict each other or are out of range; the message names
     the flags at fault (all of them, ``; ``-separated)."""
+
+
+@contextlib.contextmanager
+def flag_error(flag, value):
+    """A loader's ``FileNotFoundError`` / ``ValueError`` inside the block, raised as
+    a ``ConfigError`` naming ``--flag=value`` (the commands' one-line error)."""
+    try:
+        yield
+    except (FileNotFoundError, ValueError) as e:
+        raise ConfigError(f"--{flag}={value}: {e}") from None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -143,10 +143,9 @@ def main(argv):
         clips.check_format(FLAGS.output)
     from cha_tf.runtime import set_threads
     set_threads(workload="inference")
-    try:
+    from cha_tf.config import flag_error
+    with flag_error("model_dir", FLAGS.model_dir):
         model = load_model(FLAGS.model_dir, FLAGS.checkpoint)
-    except (FileNotFoundError, ValueError) as e:
-        raise app.UsageError(f"--model_dir={FLAGS.model_dir}: {e}") from None
     result = predict(model[:2], FLAGS.input, FLAGS.input_fps, last_frame=FLAGS.last_frame)
     for note in result.notes:
         print(f"note: {FLAGS.input}: {note}", file=sys.stderr)

@@ -29,13 +29,11 @@ def pretrained_from_run(model_dir, output_dir, checkpoint=None, dtype="float16",
     """``python -m cha_tf.pretrained``: a run's checkpoint, or the mean of several
     (any ``--checkpoint`` spec), written as the pretrained folder ``output_dir``
     (refused if it exists). Returns the line the command prints."""
-    from cha_tf.config import ConfigError
+    from cha_tf.config import flag_error
     from cha_tf.loading import load_checkpoints
     from cha_tf.run_config import last_checkpoint, record_path
-    try:
+    with flag_error("model_dir", model_dir):
         model, stats, config, paths = load_checkpoints(model_dir, checkpoint)
-    except (FileNotFoundError, ValueError) as e:
-        raise ConfigError(f"--model_dir={model_dir}: {e}") from None
     if len(paths) > 1:
         source = {"checkpoint": record_path(last_checkpoint(paths)),
                   "averaged_checkpoints": [record_path(p) for p in paths],

@@ -12,7 +12,7 @@ scored on its own dataset unless asked otherwise) are ``dataset_to_score``;
 import dataclasses
 import os
 
-from cha_tf.config import ConfigError
+from cha_tf.config import ConfigError, flag_error
 
 __all__ = ["ScoringSource", "from_run", "from_saved_model", "from_litert", "zero_velocity", "dataset_to_score",
            "holdout_warning", "score", "render_terminal", "write_reports"]
@@ -28,6 +28,10 @@ class ScoringSource:
     averaged_steps: list = dataclasses.field(default_factory=list)
     loaded: str = None  # the checkpoint or file the weights came from
     num_dims: int = None
+
+    def loaded_line(self):
+        """What ``eval.py`` prints once the weights are loaded."""
+        return f"loaded {self.loaded} ({self.trained_on}, {self.num_dims} dims)"
 
 
 def _source_label(config, paths, model):
@@ -61,10 +65,8 @@ def check_run(model_dir, checkpoint=None):
     (``loading.resolve_checkpoints``): a bad ``--model_dir`` or ``--checkpoint``
     is a ``ConfigError`` in a fraction of a second, before TensorFlow starts."""
     from cha_tf.loading import resolve_checkpoints
-    try:
+    with flag_error("model_dir", model_dir):
         return resolve_checkpoints(model_dir, checkpoint)
-    except (FileNotFoundError, ValueError) as e:
-        raise ConfigError(f"--model_dir={model_dir}: {e}") from None
 
 
 def from_run(model_dir, checkpoint=None, precision=None):
@@ -74,11 +76,9 @@ def from_run(model_dir, checkpoint=None, precision=None):
     from cha_tf import run_config
     from cha_tf.loading import load_checkpoints
     from cha_tf.predictors import keras_predictor
-    try:
+    with flag_error("model_dir", model_dir):
         model, stats, config, paths = load_checkpoints(
             model_dir, checkpoint, model_overrides={"precision": precision} if precision else None)
-    except (FileNotFoundError, ValueError) as e:
-        raise ConfigError(f"--model_dir={model_dir}: {e}") from None
     name = f"CHA ({os.path.basename(os.path.normpath(model_dir))}, " \
            f"{_source_label(config, paths, model)})"
     averaged = [run_config.checkpoint_step(p) for p in paths] if len(paths) > 1 else []

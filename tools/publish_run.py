@@ -186,12 +186,12 @@ def _selected(model_dir):
 
 def _evaluate_into(tmp, source_dir, checkpoint, precision):
     """Score the weights under both protocols into ``tmp``, as ``eval.py`` would
-    (``cha_tf.scoring``; plots with the paper's 8 windows); returns the source."""
+    (``cha_tf.scoring``; plots with the paper's 8 windows)."""
     import data_utils
     from cha_tf import scoring
     from data_utils import plots
     source = scoring.from_run(source_dir, checkpoint, precision)
-    loaded = f"loaded {source.loaded} ({source.trained_on}, {source.num_dims} dims)"
+    loaded = source.loaded_line()
     print(loaded, flush=True)
     actions = [a.strip() for a in _PLOT_ACTIONS.value.split(",") if a.strip()]
     for protocol in ("srnn8", "256"):
@@ -212,7 +212,6 @@ def _evaluate_into(tmp, source_dir, checkpoint, precision):
                 raise app.UsageError(f"--plot_actions: {e}") from None
             for warning in warnings:
                 print(f"warning: {warning}", file=sys.stderr)
-    return source
 
 
 def _rounded(values):
