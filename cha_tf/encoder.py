@@ -190,6 +190,12 @@ class HierarchicalEncoder(keras.layers.Layer):
             outputs.append(x)
         return self._feature(x, False, prepared[3]), tuple(outputs)
 
+    def prepare_tap_weights(self):
+        """Inference weights of ``cha_tf.tap_slide.TapSlider``: per level
+        ``HierarchicalConv1D.prepare_tap_weights()``, then the output FC's."""
+        return tuple(level.prepare_tap_weights() for level in self.levels) + (
+            self._prepare_feature(),)
+
     def compute_output_shape(self, input_shape):
         return (input_shape[0], self.units)
 

@@ -13,7 +13,7 @@ with two signatures:
 - ``predict_normalized``: ``observed`` ``[batch, 50, d]`` normalised used dims ->
   ``prediction`` ``[batch, 25, d]``, for research use.
 - ``stream_step``: ``frame`` ``[batch, 99]`` one raw frame and the stream's state
-  (``cha_tf.streaming.STATE_NAMES``) -> ``prediction`` ``[batch, 25, 99]`` and the
+  (``cha_tf.streaming.state_names``) -> ``prediction`` ``[batch, 25, 99]`` and the
   next state under the same names: one forecast per incoming frame, behind
   ``cha_tf.Forecaster``.
 

@@ -40,7 +40,7 @@ class KerasBackend:
                                  jit_compile=jit_compile)
 
     def step(self, frame, state):
-        out = self._step(frame, *(state[n] for n in streaming.STATE_NAMES))
+        out = self._step(frame, *(state[n] for n in self.state_shapes))
         prediction = out.pop("prediction")
         return prediction.numpy(), out
 
@@ -90,7 +90,8 @@ def _describe(backend, meta):
     backend.observed_frames = int(meta["observed_frames"])
     backend.horizon = int(meta["horizon"])
     backend.dataset = meta["dataset"]
-    backend.state_shapes = {n: tuple(meta["stream_state"][n]) for n in streaming.STATE_NAMES}
+    # The state's names in the order of the stream signature's inputs.
+    backend.state_shapes = {n: tuple(shape) for n, shape in meta["stream_state"].items()}
 
 
 class Forecaster:

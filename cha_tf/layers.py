@@ -329,6 +329,61 @@ class HierarchicalConv1D(keras.layers.Layer):
         # Static [?, T, N*F] even with an unknown batch (the slices above lose it).
         return ops.reshape(out, (-1, steps, self.num_nodes * self.filters))
 
+    # Sliding by tap products (``HierarchicalEncoder.slide_window_taps``): a
+    # convolution output is ``bias + sum_k W_k x[t + k - left]``, so each input
+    # row's products with the K taps, once computed, serve every output that
+    # reads the row. A window slid by one frame then computes the products of
+    # only the input rows that are new or changed (near its ends), where
+    # ``slide`` recomputes whole output positions (each needing K input rows).
+
+    def prepare_tap_weights(self):
+        """Inference weights of the tap-product form: the kernel(s) with the K taps
+        side by side as columns (``[C_n, K*F]`` per node where the nodes read
+        consecutive channels, else one ``[C_in, K*N*F]`` kernel with zeros outside
+        each node's rows) and the level's bias ``[N*F]``, in the compute dtype."""
+        dtype = self.compute_dtype
+        k, f, n = self.kernel_size, self.filters, self.num_nodes
+        bias = ops.cast(ops.concatenate(self.biases, axis=0), dtype)
+        if self._split_cuts is not None:
+            kernels = tuple(ops.cast(ops.reshape(ops.transpose(w, (1, 0, 2)), (len(g), k * f)),
+                                     dtype) for g, w in zip(self.groups, self.kernels))
+            return kernels, bias
+        dense, _ = self._prepare_dense(dtype)  # [K, C_in, N*F]
+        return ops.reshape(ops.transpose(dense, (1, 0, 2)), (-1, k * n * f)), bias
+
+    def tap_products(self, rows, prepared):
+        """``rows`` ``[B, R, C_in]`` -> ``[B, R, K*N*F]``: each row's product with every
+        tap of every node, tap-major (tap j's in columns ``[j*N*F, (j+1)*N*F)``), no bias.
+        ``prepared``: ``prepare_tap_weights()``."""
+        kernels, _ = prepared
+        k, f, n = self.kernel_size, self.filters, self.num_nodes
+        r, c = rows.shape[1], rows.shape[2]
+        flat = ops.reshape(ops.cast(rows, self.compute_dtype), (-1, c))
+        if self._split_cuts is None:
+            return ops.reshape(ops.matmul(flat, kernels), (-1, r, k * n * f))
+        products = []
+        for g, kernel in zip(self.groups, kernels):
+            # A slice per node (consecutive channels): XNNPACK runs slices, not
+            # the uneven split ``_convolve`` takes for its cheaper gradient.
+            x = flat[:, g[0]:g[0] + len(g)] if len(g) < c else flat
+            products.append(ops.reshape(ops.matmul(x, kernel), (-1, r, k, f)))
+        products = ops.concatenate(products, axis=-1) if n > 1 else products[0]
+        return ops.reshape(products, (-1, r, k * n * f))
+
+    def tap_sum(self, block, prepared):
+        """Activations ``[B, R - K + 1, N*F]`` of the 'valid' outputs over ``block``, the
+        ``tap_products`` of ``R`` consecutive input rows (zero rows standing for
+        the 'same' padding): output t sums tap j of row ``t + j``."""
+        _, bias = prepared
+        k = self.kernel_size
+        channels = self.num_nodes * self.filters
+        steps = block.shape[1] - (k - 1)
+        total = None
+        for j in range(k):  # slices and adds: XNNPACK runs them (a gather it does not)
+            tap = block[:, j:j + steps, j * channels:(j + 1) * channels]
+            total = tap if total is None else total + tap
+        return self._activation(total + bias)
+
     def compute_output_shape(self, input_shape):
         return tuple(input_shape[:-1]) + (self.filters * self.num_nodes,)
 

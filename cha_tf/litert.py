@@ -48,9 +48,11 @@ METADATA_FILE = "metadata.json"
 
 
 def litert_model(model):
-    """A float32 copy of ``model`` (same weights) with ``LITERT_IMPLEMENTATIONS``."""
+    """A float32 copy of ``model`` (same weights, same function) for the LiteRT
+    graph: ``LITERT_IMPLEMENTATIONS``, the unrolled rollout (XNNPACK runs no
+    loop) sliding by tap products, and flat output FCs."""
     from cha_tf.model import CHA
-    config = dict(model.get_config(), precision="float32")
+    config = dict(model.get_config(), precision="float32", rollout="unrolled")
     if model.encoder_type == "chm":
         config["inference_implementations"] = list(LITERT_IMPLEMENTATIONS)
     copy = CHA.from_config(config)
@@ -59,6 +61,7 @@ def litert_model(model):
     if model.encoder_type == "chm":
         for encoder in (copy.long_encoder, copy.short_encoder):
             encoder.feature_layout = "flat"  # per-unit int8 scales (HierarchicalEncoder)
+        copy.slide_by = "tap_products"  # fewer multiply-adds per rollout step (CHA)
     return copy
 
 
@@ -106,10 +109,12 @@ def export_litert(model, stats, dataset, export_base, version=None, extra_metada
     if unknown or not variants:
         raise ValueError(f"--litert_variants must be some of {', '.join(VARIANTS)}, got "
                          f"{','.join(variants)}")
-    meta = build_metadata(model, stats, dataset, dict(extra_metadata or {}, format="litert"))
-    # ``_module`` holds the copy whose variables the functions read: alive until
+    # ``module`` holds the copy whose variables the functions read: alive until
     # this function returns, after the conversions.
-    functions, _module = _functions(model, stats, dataset)
+    functions, module = _functions(model, stats, dataset)
+    meta = build_metadata(model, stats, dataset, dict(extra_metadata or {}, format="litert"))
+    if "stream" in functions:  # the copy's state (CHA.slide_by), not the model's
+        meta["stream_state"] = build_metadata(module.model, stats, dataset)["stream_state"]
 
     def write(out):
         meta["files"] = {}

@@ -3,6 +3,7 @@
 import keras
 from keras import ops
 
+from cha_tf import tap_slide
 from cha_tf.cem_encoder import ConvEncoder2D
 from cha_tf.choices import PRECISIONS, ROLLOUTS  # PRECISIONS re-exported as cha_tf.model.PRECISIONS
 from cha_tf.encoder import HierarchicalEncoder
@@ -70,6 +71,13 @@ class CHA(keras.Model):
       >>> model(np.zeros((2, 50, 54), "float32")).shape
       (2, 25, 54)
     """
+
+    # How the sliding rollout (``reuse_convolutions``) reuses a step's work at
+    # inference: "outputs", the level outputs whose receptive field did not
+    # change (the SavedModel's), or "tap_products", each level input row's
+    # products with the kernel taps (``cha_tf.tap_slide``: fewer multiply-adds,
+    # the LiteRT export's). Same function; not part of the config.
+    slide_by = "outputs"
 
     def __init__(self, skeleton="h36m", used_dims=None, observed_frames=50, short_window=20,
                  horizon=25, filters=(64, 256, 320), feature_units=256, decoder_units=256,
@@ -199,7 +207,10 @@ class CHA(keras.Model):
         h = ops.leaky_relu(h, negative_slope=self.negative_slope)
         if self.decoder_dropout_layer is not None:
             h = self.decoder_dropout_layer(h, training=training)
-        return window[:, -1, :] + ops.cast(self.decoder_output(h), window.dtype)
+        # The last frame by a slice and a reshape (the same values): LiteRT's
+        # XNNPACK runs those, not an indexing slice that drops the axis.
+        last = ops.reshape(window[:, -1:, :], (-1, window.shape[-1]))
+        return last + ops.cast(self.decoder_output(h), window.dtype)
 
     def call(self, inputs, training=None):
         self._check_shape(inputs.shape)
@@ -214,10 +225,12 @@ class CHA(keras.Model):
         dropping = training and max(*self.encoder_dropouts, self.decoder_dropout) > 0
         sliding = chm and self.reuse_convolutions and not dropping
         # The H levels' weights are prepared (cast / fused) once for all 25 steps.
+        if sliding and not training:
+            return self._rollout_sliding(buffer, long_feature, self.rollout_weights())[:, c:, :]
         weights = (self.short_encoder.prepare_weights(training=bool(training) and not sliding)
                    if chm else None)
         if sliding:
-            return self._rollout_sliding(buffer, long_feature, weights)[:, c:, :]
+            return self._rollout_sliding(buffer, long_feature, weights, by="outputs")[:, c:, :]
 
         def step(k, buf):
             window = self._window(buf, k)
@@ -230,19 +243,47 @@ class CHA(keras.Model):
             buffer = ops.fori_loop(0, self.horizon, step, buffer)
         return buffer[:, c:, :]
 
-    def _rollout_sliding(self, buffer, long_feature, weights, first_window=None):
-        """Inference rollout whose short encoder reuses the previous step's outputs.
-        ``first_window``: the first window's ``(feature, level_outputs)`` when the
-        caller has them already (``cha_tf.streaming.stream_step``)."""
+    @property
+    def slides_by_taps(self):
+        """Whether the inference rollout slides by tap products (``slide_by``; the
+        form needs the unrolled rollout and a long enough short window)."""
+        return (self.slide_by == "tap_products" and self.encoder_type == "chm"
+                and self.rollout == "unrolled"
+                and tap_slide.fits(self.short_encoder, self.short_window))
+
+    def rollout_weights(self):
+        """The short encoder's inference weights in the form the sliding rollout
+        computes with (prepared once for its 25 steps)."""
+        if self.slides_by_taps:
+            return self.short_encoder.prepare_tap_weights()
+        return self.short_encoder.prepare_weights()
+
+    def _rollout_sliding(self, buffer, long_feature, weights, first_window=None, by=None):
+        """Rollout whose short encoder reuses the previous step's work: by tap
+        products (``slides_by_taps``, ``cha_tf.tap_slide.TapSlider``) or by the
+        level outputs (``HierarchicalEncoder.slide_window``); ``by="outputs"``
+        forces the latter. ``weights``: in that form (``rollout_weights()``);
+        ``first_window``: the first window's ``(feature, levels or slider)``
+        when the caller has them (``cha_tf.streaming.stream_step``)."""
         encoder = self.short_encoder
+        taps = self.slides_by_taps and by != "outputs"
         window = self._window(buffer, 0)
-        feature, levels = first_window or encoder.encode_window(window, weights)
+        if first_window is None:
+            if taps:
+                slider = tap_slide.TapSlider(encoder, weights, self.short_window)
+                first_window = (slider.start(window), slider)
+            else:
+                first_window = encoder.encode_window(window, weights)
+        feature, levels = first_window
         buffer = self._write(buffer, 0, self._decode(long_feature, feature, window))
 
         def step(k, state):
             buf, levels = state
             window = self._window(buf, k)
-            feature, levels = encoder.slide_window(levels, window, weights)
+            if taps:
+                feature = levels.slide(window[:, -1:])
+            else:
+                feature, levels = encoder.slide_window(levels, window, weights)
             return self._write(buf, k, self._decode(long_feature, feature, window)), levels
 
         state = (buffer, levels)

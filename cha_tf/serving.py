@@ -113,10 +113,11 @@ class ServingModule(tf.Module):
 
     def stream_outputs(self, frame, *state):
         """``stream_step`` without its input checks: the raw frame and the state in
-        ``STATE_NAMES`` order -> ``{"prediction": raw forecast, **next state}`` (the
+        ``streaming.state_names`` order -> ``{"prediction": raw forecast, **next state}`` (the
         SavedModel signature, the LiteRT graph and the Keras backend alike)."""
         prediction, state = streaming.stream_step(
-            self.model, self.normalize(frame), dict(zip(streaming.STATE_NAMES, state)))
+            self.model, self.normalize(frame),
+            dict(zip(streaming.state_names(self.model), state)))
         return dict(state, prediction=self.restore(prediction))
 
     def stream_specs(self, batch=None):
@@ -124,7 +125,7 @@ class ServingModule(tf.Module):
         shapes = streaming.state_shapes(self.model)
         return ([tf.TensorSpec([batch, self.num_raw_dims], tf.float32, name="frame")]
                 + [tf.TensorSpec([batch] + list(shapes[n]), tf.float32, name=n)
-                   for n in streaming.STATE_NAMES])
+                   for n in streaming.state_names(self.model)])
 
     def _serve(self, seed):
         return {"prediction": self.forecast_raw(self._check(seed, "seed", self.num_raw_dims))}

@@ -8,6 +8,11 @@ as its state and recomputes only those positions; the 25-step rollout (Eq. 4/5)
 then runs as in ``CHA.call``. The forecast equals a fresh call on the last 50
 frames up to float rounding.
 
+Where the model slides by tap products (``CHA.slides_by_taps``: the LiteRT
+export's) the short encoder's state is, per level, the tap products of its
+stable input rows and the last level's stable outputs
+(``cha_tf.tap_slide.TapSlider``) in place of its three level outputs.
+
 The state starts as zeros. Every kept output was computed when the frames of its
 receptive field were already the ones in the window, so after ``observed_frames``
 steps no trace of the zeros is left and the forecasts are exact; the forecasts
@@ -17,9 +22,9 @@ before that are to be discarded (``Forecaster`` does).
 import numpy as np
 from keras import ops
 
-__all__ = ["STATE_NAMES", "state_shapes", "initial_state", "stream_step"]
+from cha_tf import tap_slide
 
-STATE_NAMES = ("history", "long_h1", "long_h2", "long_h3", "short_h1", "short_h2", "short_h3")
+__all__ = ["state_names", "state_shapes", "initial_state", "stream_step"]
 
 
 def _check_streamable(model):
@@ -28,13 +33,31 @@ def _check_streamable(model):
                          f"encoder_type is {model.encoder_type!r}")
 
 
+def _taps(model):
+    return model.slides_by_taps
+
+
+def state_names(model):
+    """The names of a stream's state, in the order of the ``stream_step`` signatures."""
+    _check_streamable(model)
+    short = (("short_taps1", "short_taps2", "short_taps3", "short_h3") if _taps(model)
+             else ("short_h1", "short_h2", "short_h3"))
+    return ("history", "long_h1", "long_h2", "long_h3") + short
+
+
 def state_shapes(model):
-    """``{name: shape without the batch}`` of a stream's state, in ``STATE_NAMES`` order:
-    the normalised seed ``[n, d]`` and each encoder level's outputs ``[frames, channels]``."""
+    """``{name: shape without the batch}`` of a stream's state, in ``state_names``
+    order: the normalised seed ``[n, d]``, each encoder level's outputs
+    ``[frames, channels]`` or, by tap products, the short encoder's
+    ``TapSlider.state_shapes``."""
     _check_streamable(model)
     shapes = {"history": (model.observed_frames, model.num_dims)}
     for prefix, encoder, frames in (("long", model.long_encoder, model.observed_frames),
                                     ("short", model.short_encoder, model.short_window)):
+        if prefix == "short" and _taps(model):
+            short = tap_slide.TapSlider.state_shapes(encoder, frames)
+            shapes.update(zip(state_names(model)[-4:], short))
+            continue
         for i, level in enumerate(encoder.levels, start=1):
             shapes[f"{prefix}_h{i}"] = (frames, level.num_nodes * level.filters)
     return shapes
@@ -47,8 +70,8 @@ def initial_state(shapes, batch=1):
 
 def stream_step(model, frame, state):
     """One frame on: ``frame`` ``[batch, d]`` normalised used dims, ``state`` a dict of
-    ``STATE_NAMES``. Returns ``(prediction [batch, horizon, d], next_state)``, the
-    forecast following the new seed (the last ``observed_frames`` frames)."""
+    ``state_names(model)``. Returns ``(prediction [batch, horizon, d], next_state)``,
+    the forecast following the new seed (the last ``observed_frames`` frames)."""
     _check_streamable(model)
     dtype = "float32"
     history = ops.concatenate([state["history"][:, 1:], ops.cast(frame, dtype)[:, None, :]],
@@ -58,13 +81,21 @@ def stream_step(model, frame, state):
         long_levels, history, model.long_encoder.prepare_weights())
     c = model.short_window
     window = history[:, -c:, :]
-    weights = model.short_encoder.prepare_weights()
-    short_levels = tuple(state[f"short_h{i}"] for i in (1, 2, 3))
-    first_window = model.short_encoder.slide_window(short_levels, window, weights)
+    weights = model.rollout_weights()
+    encoder = model.short_encoder
+    if _taps(model):
+        names = state_names(model)[-4:]
+        slider = tap_slide.TapSlider(encoder, weights, c)
+        slider.resume([state[n] for n in names])
+        first_window = (slider.slide(window[:, -1:]), slider)
+        short = dict(zip(names, slider.state()))
+    else:
+        short_levels = tuple(state[f"short_h{i}"] for i in (1, 2, 3))
+        first_window = encoder.slide_window(short_levels, window, weights)
+        short = {f"short_h{i}": x for i, x in enumerate(first_window[1], start=1)}
     buffer = ops.pad(window, [[0, 0], [0, model.horizon], [0, 0]])
     rollout = model._rollout_sliding(buffer, long_feature, weights, first_window)
     next_state = {"history": history}
-    for prefix, levels in (("long", long_levels), ("short", first_window[1])):
-        for i, x in enumerate(levels, start=1):
-            next_state[f"{prefix}_h{i}"] = ops.cast(x, dtype)
-    return rollout[:, c:, :], next_state
+    next_state.update({f"long_h{i}": x for i, x in enumerate(long_levels, start=1)})
+    next_state.update(short)
+    return rollout[:, c:, :], {k: ops.cast(v, dtype) for k, v in next_state.items()}

@@ -1,0 +1,186 @@
+"""Sliding a CHM encoder's window by tap products: the LiteRT rollout.
+
+A level's output at position t is ``bias + sum_j W_j x[t + j - left]`` (kernel
+K, 'same' zero padding). Once an input row's products with the K taps are
+known they serve every output that reads the row. When the window slides one
+frame, the input rows of a level are the previous window's shifted by one
+except the few near its ends whose own receptive field met the padding or the
+new frame; ``TapSlider`` computes the tap products of those rows only, keeps
+the products of the others by absolute row (tensors of earlier steps, never
+copied into a shifted cache), and sums the outputs near the window's ends from
+them. With kernel 5 and the 20-frame short window a slide computes the
+products of 1, 5 and 9 rows at H1, H2, H3 where
+``HierarchicalEncoder.slide_window`` computes 6, 10 and 14 whole output
+positions (2.7 M fewer multiply-adds per H3 node and step, about 40% fewer in
+all; ``benchmarks/latency.py``, docs/performance.md). Same function up to float
+rounding.
+
+Row bookkeeping, for a level whose input rows ``[0, A)`` and ``[T - B - 1, T)``
+are new at each slide (A = B = 0 at H1: only the new frame is new; then
+``A, B += left, right`` per level): the rows ``[A, T - B)`` of a window are
+*stable* (their values do not depend on where the window starts); the first new
+tail row becomes stable at each slide. The level recomputes its first
+``A + left`` and last ``B + 1 + right`` outputs, which are the next level's new
+rows. It needs ``A + B + K - 1 <= T`` (13 <= 20 for the paper's model).
+
+The unrolled rollout holds each step's tensors in Python lists, so this form
+serves ``rollout="unrolled"`` graphs (``CHA._rollout_sliding``); a streaming
+state carries the stable rows of the previous window (``state_shapes``).
+"""
+
+from keras import ops
+
+__all__ = ["TapSlider", "fits"]
+
+
+def _spans(encoder):
+    """Per level ``(A, B)`` and, last, the output level's: the head and tail rows
+    (besides the one becoming stable) that change at each slide."""
+    k = encoder.kernel_size
+    left, right = (k - 1) // 2, k - 1 - (k - 1) // 2
+    spans, a, b = [], 0, 0
+    for _ in encoder.levels:
+        spans.append((a, b))
+        a, b = a + left, b + right
+    return spans, (a, b)
+
+
+def fits(encoder, steps):
+    """Whether a window of ``steps`` frames is long enough for ``TapSlider``."""
+    spans, (a, b) = _spans(encoder)
+    k = encoder.kernel_size
+    return all(a_ + b_ + k - 1 <= steps for a_, b_ in spans) and a + b < steps
+
+
+def _concat(pieces):
+    """``ops.concatenate(pieces, axis=1)`` as a tree of concatenations of at most four
+    inputs: XNNPACK runs those, a wider one falls back to LiteRT's kernel and
+    splits the delegated graph (one partition boundary per use)."""
+    while len(pieces) > 4:
+        pieces = [ops.concatenate(pieces[i:i + 4], axis=1) if len(pieces[i:i + 4]) > 1
+                  else pieces[i] for i in range(0, len(pieces), 4)]
+    return ops.concatenate(pieces, axis=1) if len(pieces) > 1 else pieces[0]
+
+
+class _Rows:
+    """Rows kept by absolute index: slices of the tensors that produced them."""
+
+    def __init__(self):
+        self.blocks = []  # (first row, tensor [B, n, C])
+
+    def add(self, first, tensor):
+        self.blocks.append((first, tensor))
+
+    def get(self, start, end):
+        """Rows ``[start, end)`` as a list of slices, in order."""
+        pieces, row = [], start
+        while row < end:
+            first, tensor = self._block(row)
+            stop = min(end, first + tensor.shape[1])
+            pieces.append(tensor[:, row - first:stop - first])
+            row = stop
+        return pieces
+
+    def _block(self, row):
+        held = [(f, t) for f, t in self.blocks if f <= row < f + t.shape[1]]
+        if not held:
+            raise ValueError(f"row {row} is not kept (rows kept: "
+                             f"{[(f, f + t.shape[1]) for f, t in self.blocks]})")
+        return held[0]
+
+
+class TapSlider:
+    """One encoder's window, slid one frame at a time by tap products.
+
+    Args:
+      encoder: a ``HierarchicalEncoder``.
+      weights: ``encoder.prepare_tap_weights()``.
+      steps: the window's frames (the short window, 20).
+
+    ``start(window)`` encodes a first window; ``slide(frame)`` the next one,
+    ``frame`` ``[B, 1, d]`` its new last frame; both return the encoder's
+    feature ``[B, units]``. A stream resumes with ``resume(state)`` and saves
+    with ``state()``: per level the stable rows' tap products, then the last
+    level's stable outputs (``state_shapes``).
+    """
+
+    def __init__(self, encoder, weights, steps):
+        if not fits(encoder, steps):
+            raise ValueError(f"{encoder.name}: a {steps}-frame window is too short to slide "
+                             "by tap products (use CHA.slide_by = 'outputs')")
+        self.encoder, self.weights, self.steps = encoder, weights, int(steps)
+        self.spans, self.output_span = _spans(encoder)
+        k = encoder.kernel_size
+        self.left, self.right = (k - 1) // 2, k - 1 - (k - 1) // 2
+        self.rows = [_Rows() for _ in encoder.levels]
+        self.outputs = _Rows()
+        self.start_frame = 0  # absolute index of the window's first frame
+
+    @staticmethod
+    def state_shapes(encoder, steps):
+        """Shapes (without the batch) of ``state()``: per level
+        ``[T - A - B, K * channels]``, then the outputs ``[T - A - B, channels]``."""
+        spans, (a, b) = _spans(encoder)
+        k = encoder.kernel_size
+        shapes = [(steps - a_ - b_, k * level.num_nodes * level.filters)
+                  for (a_, b_), level in zip(spans, encoder.levels)]
+        last = encoder.levels[-1]
+        return shapes + [(steps - a - b, last.num_nodes * last.filters)]
+
+    def _feature(self, outputs):
+        return self.encoder._feature(outputs, False, self.weights[3])
+
+    def _pad(self, pieces):
+        zeros = ops.zeros_like(pieces[0][:, :1])
+        return _concat([zeros] * self.left + pieces + [zeros] * self.right)
+
+    def start(self, window):
+        """Encode ``window`` ``[B, T, d]`` from scratch (its first frame is row 0)."""
+        t = self.steps
+        x = window
+        for level, rows, weights, (a, b) in zip(self.encoder.levels, self.rows, self.weights,
+                                                 self.spans):
+            products = level.tap_products(x, weights)
+            rows.add(a, products[:, a:t - b])
+            x = level.tap_sum(self._pad([products]), weights)
+        a, b = self.output_span
+        self.outputs.add(a, x[:, a:t - b])
+        return self._feature(x)
+
+    def resume(self, state):
+        """Continue a stream: ``state`` as ``state()`` returned for the previous window."""
+        for rows, kept, (a, _) in zip(self.rows, state, self.spans):
+            rows.add(a - 1, kept)
+        self.outputs.add(self.output_span[0] - 1, state[-1])
+        self.start_frame = -1
+
+    def state(self):
+        """The current window's stable rows, to ``resume`` the next window from."""
+        t = self.steps
+        kept = [_concat(rows.get(self.start_frame + a, self.start_frame + t - b))
+                for rows, (a, b) in zip(self.rows, self.spans)]
+        a, b = self.output_span
+        return kept + [_concat(self.outputs.get(self.start_frame + a, self.start_frame + t - b))]
+
+    def slide(self, frame):
+        """Slide the window one frame on, ``frame`` ``[B, 1, d]`` its new last frame."""
+        self.start_frame += 1
+        s, t, k = self.start_frame, self.steps, self.encoder.kernel_size
+        head, tail = None, frame  # the new rows of H1: none at the head, the new frame
+        for level, rows, weights, (a, b) in zip(self.encoder.levels, self.rows, self.weights,
+                                                 self.spans):
+            new = tail if head is None else _concat([head, tail])
+            products = level.tap_products(new, weights)  # one product for both ends
+            head_products, tail_products = products[:, :a], products[:, a:]
+            rows.add(s + t - b - 1, tail_products[:, :1])
+            # Outputs [0, a + left) read rows [-left, a + k - 1); [t - b - 1 - right, t)
+            # read rows [t - b - k, t + right). Rows outside the window are zeros.
+            head_rows = ([head_products] if a else []) + rows.get(s + a, s + a + k - 1)
+            tail_rows = rows.get(s + t - b - k, s + t - b - 1) + [tail_products]
+            zeros = ops.zeros_like(tail_products[:, :1])
+            head = level.tap_sum(_concat([zeros] * self.left + head_rows), weights)
+            tail = level.tap_sum(_concat(tail_rows + [zeros] * self.right), weights)
+        a, b = self.output_span
+        self.outputs.add(s + t - b - 1, tail[:, :1])
+        outputs = _concat([head] + self.outputs.get(s + a, s + t - b - 1) + [tail])
+        return self._feature(outputs)

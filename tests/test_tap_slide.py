@@ -1,0 +1,115 @@
+"""Sliding by tap products (cha_tf.tap_slide): the LiteRT rollout and stream."""
+
+import numpy as np
+import pytest
+
+from cha_tf import streaming, tap_slide
+from cha_tf.encoder import HierarchicalEncoder
+from cha_tf.model import CHA
+from cha_tf.skeleton import CMU, H36M, build_hierarchy
+
+SMALL = dict(filters=(4, 8, 8), feature_units=8, decoder_units=8)
+
+
+def _randomized_encoder(skeleton, seed, kernel_size=5):
+    h = build_hierarchy(skeleton)
+    enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=(4, 8, 6),
+                              units=6, kernel_size=kernel_size)
+    rng = np.random.RandomState(seed)
+    dims = 1 + max(max(g) for g in h.h1_inputs)
+    enc(np.zeros((2, 20, dims), "float32"))
+    for w in enc.weights:
+        w.assign(0.3 * rng.normal(size=w.shape).astype("float32"))
+    return enc, rng, dims
+
+
+@pytest.mark.parametrize("skeleton,kernel_size", [(H36M, 5), (CMU, 5), (H36M, 3)])
+def test_slider_equals_encoding_every_slid_window(skeleton, kernel_size):
+    """start + 12 slides give encode_window's feature on each window (fp32, 1e-5):
+    the rows kept by absolute index are those of the right frames."""
+    enc, rng, dims = _randomized_encoder(skeleton, 2, kernel_size)
+    frames = rng.normal(size=(2, 32, dims)).astype("float32")
+    slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
+    features = [slider.start(frames[:, :20])]
+    for t in range(20, 32):
+        features.append(slider.slide(frames[:, t:t + 1]))
+    for start, got in enumerate(features):
+        want, _ = enc.encode_window(frames[:, start:start + 20])
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
+    assert np.abs(np.asarray(features[0]) - np.asarray(features[-1])).max() > 1e-2
+
+
+def test_slider_resumes_from_its_state_as_a_stream_does():
+    """state() after a slide, fed to a new slider's resume(), slides on to the
+    same feature as the first slider; a zero state does not."""
+    enc, rng, dims = _randomized_encoder(H36M, 4)
+    frames = rng.normal(size=(1, 23, dims)).astype("float32")
+    weights = enc.prepare_tap_weights()
+    first = tap_slide.TapSlider(enc, weights, 20)
+    first.start(frames[:, :20])
+    first.slide(frames[:, 20:21])
+    state = first.state()
+    assert [tuple(s.shape[1:]) for s in state] == tap_slide.TapSlider.state_shapes(enc, 20)
+    want = first.slide(frames[:, 21:22])
+    resumed = tap_slide.TapSlider(enc, weights, 20)
+    resumed.resume(state)
+    np.testing.assert_allclose(np.asarray(resumed.slide(frames[:, 21:22])), np.asarray(want),
+                               rtol=1e-5, atol=1e-5)
+    cold = tap_slide.TapSlider(enc, weights, 20)
+    cold.resume([np.zeros_like(np.asarray(s)) for s in state])
+    assert not np.allclose(np.asarray(cold.slide(frames[:, 21:22])), np.asarray(want), atol=1e-3)
+
+
+def test_too_short_a_window_is_refused_and_the_model_slides_by_outputs():
+    enc, _, _ = _randomized_encoder(H36M, 0)
+    assert tap_slide.fits(enc, 20) and not tap_slide.fits(enc, 12)
+    with pytest.raises(ValueError, match="12-frame window is too short"):
+        tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 12)
+    model = CHA(**SMALL, short_window=10)
+    model.slide_by = "tap_products"
+    assert not model.slides_by_taps
+    model(np.zeros((1, 50, 54), "float32"))  # the outputs form, no error
+
+
+@pytest.mark.parametrize("rollout", ["unrolled", "loop"])
+def test_model_forecasts_the_same_by_tap_products(rollout):
+    """slide_by="tap_products" changes no forecast (fp32, 1e-5); the loop rollout
+    keeps the output form (a symbolic loop holds no per-step tensors)."""
+    rng = np.random.RandomState(5)
+    model = CHA(**SMALL, rollout=rollout)
+    x = rng.normal(size=(3, 50, 54)).astype("float32")
+    model(x)
+    for w in model.weights:
+        w.assign(0.1 * rng.normal(size=w.shape).astype("float32"))
+    want = np.asarray(model(x, training=False))
+    model.slide_by = "tap_products"
+    assert model.slides_by_taps == (rollout == "unrolled")
+    got = np.asarray(model(x, training=False))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    assert np.abs(want - x[:, -1:]).max() > 0.1
+
+
+def test_stream_by_tap_products_matches_fresh_forecasts():
+    """The streaming step of a model sliding by tap products: its state is the
+    slider's, and after 50 frames each step gives the fresh forecast."""
+    import tensorflow as tf
+    rng = np.random.RandomState(6)
+    model = CHA(**SMALL)
+    model(np.zeros((1, 50, 54), "float32"))
+    for w in model.weights:
+        w.assign(0.1 * rng.normal(size=w.shape).astype("float32"))
+    model.slide_by = "tap_products"
+    names = streaming.state_names(model)
+    assert names[-4:] == ("short_taps1", "short_taps2", "short_taps3", "short_h3")
+    shapes = streaming.state_shapes(model)
+    assert list(shapes) == list(names)
+    assert [shapes[n] for n in names[-4:]] == tap_slide.TapSlider.state_shapes(
+        model.short_encoder, 20)
+    frames = rng.normal(size=(58, 54)).astype("float32")
+    state = streaming.initial_state(shapes)
+    step = tf.function(lambda f, s: streaming.stream_step(model, f, s))
+    for t in range(58):
+        prediction, state = step(frames[t:t + 1], state)
+        if t in (49, 57):
+            want = np.asarray(model(frames[None, t - 49:t + 1], training=False))
+            np.testing.assert_allclose(np.asarray(prediction), want, rtol=1e-5, atol=1e-5)
