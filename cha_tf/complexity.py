@@ -114,16 +114,26 @@ def slide_recompute_spans(kernel=5, levels=3):
     return spans
 
 
+def tap_product_rows(kernel=5, levels=3):
+    """Per H level, how many input rows' tap products a slide by tap products
+    computes (``cha_tf.tap_slide.TapSlider``): the new frame at H1, then the
+    outputs the level below recomputed (1, 5, 9 with kernel 5)."""
+    return [1 + level * (kernel - 1) for level in range(levels)]
+
+
 def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, horizon=25,
                   kernel=5, reuse_convolutions=False, filters=(64, 256, 320), feature_units=256,
-                  decoder_units=256):
+                  decoder_units=256, slide_by="outputs"):
     """Exact multiply-adds of one CHA forecast as the Keras model computes it.
 
     Unlike the paper's Eq. 12 count (its bias and addition terms), this is the
     multiply-adds of the convolutions, fully connected layers and decoder, the
     basis of a FLOP/s figure (2 FLOPs each). With ``reuse_convolutions`` the
     short encoder's steps after the first compute only the positions
-    ``HierarchicalEncoder.slide_window`` recomputes: 2 * max(a, b) per level.
+    ``HierarchicalEncoder.slide_window`` recomputes: 2 * max(a, b) per level;
+    with ``slide_by="tap_products"`` as well (``CHA.slide_by``, the LiteRT
+    graph's) only the tap products of ``tap_product_rows`` rows per level
+    (each row's products with the K taps cost what one output position does).
     ``filters``, ``feature_units``, ``decoder_units``: the model's widths (``CHA``'s
     arguments; the paper's by default).
     """
@@ -134,8 +144,11 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     short_enc = encoder_macs(encoder_type, skeleton, window, **widths)
     if not (reuse_convolutions and encoder_type == "chm"):
         return long_enc + horizon * (short_enc + decoder)
-    positions = [window if a + b >= window else 2 * max(a, b)
-                 for a, b in slide_recompute_spans(kernel)]
+    if slide_by == "tap_products":
+        positions = tap_product_rows(kernel)
+    else:
+        positions = [window if a + b >= window else 2 * max(a, b)
+                     for a, b in slide_recompute_spans(kernel)]
     slid = encoder_macs("chm", skeleton, window, positions, **widths)
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 
@@ -173,6 +186,8 @@ def report(skeleton="h36m", with_keras=True):
            "forecast_macs": {
                "cha": forecast_macs(skeleton),
                "cha_reuse_convolutions": forecast_macs(skeleton, reuse_convolutions=True),
+               "cha_tap_products": forecast_macs(skeleton, reuse_convolutions=True,
+                                                 slide_by="tap_products"),
                "cem": forecast_macs(skeleton, "cem")},
            "forecast_weight_reads": forecast_weight_reads(skeleton),
            "paper": PAPER}
@@ -207,7 +222,8 @@ def format_report(r):
     m = r["forecast_macs"]
     lines += ["", "Exact multiply-adds of one 25-frame forecast of the Keras models:",
               f"  CHA {m['cha'] / 1e6:,.0f}M (inference with reused convolutions "
-              f"{m['cha_reuse_convolutions'] / 1e6:,.0f}M); CEM {m['cem'] / 1e6:,.0f}M; "
+              f"{m['cha_reuse_convolutions'] / 1e6:,.0f}M, sliding by tap products "
+              f"{m['cha_tap_products'] / 1e6:,.0f}M); CEM {m['cem'] / 1e6:,.0f}M; "
               f"ratio {m['cem'] / m['cha']:.1f}",
               f"Weights one batch-1 CHA forecast reads (long encoder once, short encoder and "
               f"decoder 25 times): {r['forecast_weight_reads'] / 1e6:,.0f}M "

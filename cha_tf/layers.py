@@ -336,18 +336,27 @@ class HierarchicalConv1D(keras.layers.Layer):
     # only the input rows that are new or changed (near its ends), where
     # ``slide`` recomputes whole output positions (each needing K input rows).
 
+    def _tap_batched(self):
+        """Whether the tap products run as one batched product over the nodes:
+        every node reads as many consecutive channels (H2, H3 of H3.6M)."""
+        return (self._split_cuts is not None
+                and len({len(g) for g in self.groups}) == 1 and self.num_nodes > 1)
+
     def prepare_tap_weights(self):
-        """Inference weights of the tap-product form: the kernel(s) with the K taps
-        side by side as columns (``[C_n, K*F]`` per node where the nodes read
-        consecutive channels, else one ``[C_in, K*N*F]`` kernel with zeros outside
-        each node's rows) and the level's bias ``[N*F]``, in the compute dtype."""
+        """Inference weights of the tap-product form, in the compute dtype: the
+        kernel with the K taps side by side as columns, ``[N, C_n, K*F]`` where
+        every node reads as many consecutive channels (one batched product), else
+        ``[C_n, K*F]`` per node for consecutive channels, else one ``[C_in, K*N*F]``
+        kernel with zeros outside each node's rows; and the level's bias ``[N*F]``."""
         dtype = self.compute_dtype
         k, f, n = self.kernel_size, self.filters, self.num_nodes
         bias = ops.cast(ops.concatenate(self.biases, axis=0), dtype)
         if self._split_cuts is not None:
-            kernels = tuple(ops.cast(ops.reshape(ops.transpose(w, (1, 0, 2)), (len(g), k * f)),
-                                     dtype) for g, w in zip(self.groups, self.kernels))
-            return kernels, bias
+            kernels = [ops.cast(ops.reshape(ops.transpose(w, (1, 0, 2)), (len(g), k * f)), dtype)
+                       for g, w in zip(self.groups, self.kernels)]
+            if self._tap_batched():
+                return ops.stack(kernels, axis=0), bias
+            return tuple(kernels), bias
         dense, _ = self._prepare_dense(dtype)  # [K, C_in, N*F]
         return ops.reshape(ops.transpose(dense, (1, 0, 2)), (-1, k * n * f)), bias
 
@@ -361,12 +370,18 @@ class HierarchicalConv1D(keras.layers.Layer):
         flat = ops.reshape(ops.cast(rows, self.compute_dtype), (-1, c))
         if self._split_cuts is None:
             return ops.reshape(ops.matmul(flat, kernels), (-1, r, k * n * f))
-        products = []
-        for g, kernel in zip(self.groups, kernels):
-            # A slice per node (consecutive channels): XNNPACK runs slices, not
-            # the uneven split ``_convolve`` takes for its cheaper gradient.
-            x = flat[:, g[0]:g[0] + len(g)] if len(g) < c else flat
-            products.append(ops.reshape(ops.matmul(x, kernel), (-1, r, k, f)))
+        # Slices of the nodes' consecutive channels: XNNPACK runs slices, not the
+        # uneven split ``_convolve`` takes for its cheaper gradient.
+        inputs = [flat[:, g[0]:g[0] + len(g)] if len(g) < c else flat for g in self.groups]
+        if self._tap_batched():
+            # [N, B*R, C_n] x [N, C_n, K*F]: one product (LiteRT: 1.2x faster than
+            # five for H2 on a 2-core AVX2 EPYC, int8 weights).
+            stacked = ops.concatenate([x[None] for x in inputs], axis=0)
+            products = ops.matmul(stacked, kernels)  # [N, B*R, K*F]
+            products = ops.transpose(ops.reshape(products, (n, -1, k, f)), (1, 2, 0, 3))
+            return ops.reshape(products, (-1, r, k * n * f))
+        products = [ops.reshape(ops.matmul(x, kernel), (-1, r, k, f))
+                    for x, kernel in zip(inputs, kernels)]
         products = ops.concatenate(products, axis=-1) if n > 1 else products[0]
         return ops.reshape(products, (-1, r, k * n * f))
 

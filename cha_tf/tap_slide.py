@@ -11,9 +11,9 @@ copied into a shifted cache), and sums the outputs near the window's ends from
 them. With kernel 5 and the 20-frame short window a slide computes the
 products of 1, 5 and 9 rows at H1, H2, H3 where
 ``HierarchicalEncoder.slide_window`` computes 6, 10 and 14 whole output
-positions (2.7 M fewer multiply-adds per H3 node and step, about 40% fewer in
-all; ``benchmarks/latency.py``, docs/performance.md). Same function up to float
-rounding.
+positions: for H3.6M 34 M multiply-adds per rollout step against 56 M in the
+LiteRT graph (``cha_tf.complexity.forecast_macs(slide_by="tap_products")``;
+speed in docs/performance.md). Same function up to float rounding.
 
 Row bookkeeping, for a level whose input rows ``[0, A)`` and ``[T - B - 1, T)``
 are new at each slide (A = B = 0 at H1: only the new frame is new; then

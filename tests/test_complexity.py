@@ -40,6 +40,33 @@ def test_forecast_macs_match_the_keras_kernels(sizes):
     assert forecast_macs("h36m", **sizes) == expected
     reused = forecast_macs("h36m", reuse_convolutions=True, **sizes)
     assert 0.5 * expected < reused < expected
+    taps = forecast_macs("h36m", reuse_convolutions=True, slide_by="tap_products", **sizes)
+    # Each slide computes 1, 5, 9 rows' tap products where slide_window computes
+    # 6, 10, 14 positions: 5 fewer per level, each costing the level's kernels.
+    per_position = sum(_count(level.kernels) for level in model.short_encoder.levels)
+    assert reused - taps == (model.horizon - 1) * 5 * per_position
+
+
+def test_tap_product_rows_are_those_the_slider_computes():
+    """1, 5, 9 rows at H1/H2/H3: the rows TapSlider.slide passes to tap_products."""
+    from cha_tf.complexity import tap_product_rows
+    from cha_tf.skeleton import H36M, build_hierarchy
+    from cha_tf.encoder import HierarchicalEncoder
+    from cha_tf import tap_slide
+    assert tap_product_rows(5) == [1, 5, 9] and tap_product_rows(3, levels=2) == [1, 3]
+    h = build_hierarchy(H36M)
+    enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=(4, 8, 8), units=4)
+    enc(np.zeros((1, 20, 54), "float32"))
+    seen = []
+    for level in enc.levels:
+        original = level.tap_products
+        level.tap_products = (lambda rows, w, original=original:
+                              seen.append(rows.shape[1]) or original(rows, w))
+    slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
+    slider.start(np.zeros((1, 20, 54), "float32"))
+    seen.clear()
+    slider.slide(np.zeros((1, 1, 54), "float32"))
+    assert seen == tap_product_rows(5)
 
 
 def test_report_holds_the_weight_reads():
