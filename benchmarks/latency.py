@@ -53,17 +53,8 @@ _CHILD_PATHS = flags.DEFINE_string("child_paths", None, "(internal) the exports,
 
 
 def cpu_record():
-    """CPU model and the vector units that decide bf16 / int8 speed."""
-    from cha_tf.hardware import bf16_matmul_units, cpu_info
-    info = cpu_info()
-    wanted = ("avx2", "fma", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16",
-              "amx_int8")
-    flags_ = info["flags"]
-    return {"cpu_model": info["model"], "cores": os.cpu_count(),
-            "vector_flags": None if flags_ is None else [f for f in wanted if f in flags_],
-            "bf16_matmul_units": bf16_matmul_units(info),
-            "int8_dot_product_units": None if flags_ is None else
-            [f for f in ("avx512_vnni", "avx_vnni", "amx_int8") if f in flags_]}
+    from cha_tf.hardware import cpu_record as record
+    return record()
 
 
 def needed_exports(graphs):

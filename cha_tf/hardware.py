@@ -12,7 +12,7 @@ through im2col products, whose bf16 convolutions had no fast kernel there).
 import os
 import platform
 
-__all__ = ["BF16_MATMUL_FLAGS", "cpu_info", "bf16_matmul_units", "bf16_warning"]
+__all__ = ["BF16_MATMUL_FLAGS", "cpu_info", "bf16_matmul_units", "bf16_warning", "cpu_record"]
 
 # /proc/cpuinfo flags of native bfloat16 matrix products.
 BF16_MATMUL_FLAGS = ("amx_bf16", "avx512_bf16")
@@ -66,3 +66,17 @@ def bf16_warning(precision, info=None):
             f"in its flags): its bf16 products are emulated and training is likely no faster "
             f"than with --precision=float32 (0.96x-1.10x measured on an AVX2 AMD EPYC), "
             f"with bf16 rounding; `python benchmarks/speed.py --only=train` times both here")
+
+
+def cpu_record(path=None):
+    """What a benchmark records of the CPU: model, cores, the vector units that
+    decide bf16 / int8 speed, and which of them multiply bf16 / int8 natively."""
+    info = cpu_info(path)
+    wanted = ("avx2", "fma", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16",
+              "amx_int8")
+    flags = info["flags"]
+    return {"cpu_model": info["model"], "cores": os.cpu_count(),
+            "vector_flags": None if flags is None else [f for f in wanted if f in flags],
+            "bf16_matmul_units": bf16_matmul_units(info),
+            "int8_dot_product_units": None if flags is None else
+            [f for f in ("avx512_vnni", "avx_vnni", "amx_int8") if f in flags]}

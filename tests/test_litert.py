@@ -177,6 +177,24 @@ def test_latency_benchmark_times_each_graph_in_its_own_process(exports, tmp_path
     assert bad.returncode != 0 and "--graphs: unknown tpu" in bad.stderr
 
 
+def test_ab_script_alternates_files_in_one_process(exports, tmp_path):
+    """benchmarks/litert_ab.py: forecast and stream files timed in turn, medians
+    relative to the first file; fewer than two files is a usage error."""
+    folder = exports["litert"]
+    files = [os.path.join(folder, n) for n in ("forecast_fp32.tflite", "forecast_int8.tflite",
+                                               "stream_int8.tflite")]
+    out = tmp_path / "ab.json"
+    proc = run_script(["benchmarks/litert_ab.py", f"--files={','.join(files)}", "--rounds=2",
+                       "--calls=2", "--threads=1", f"--output_json={out}"])
+    result = json.loads(out.read_text())
+    assert [r["file"] for r in result["results"]] == files
+    assert all(r["count"] == 4 and r["median_ms"] > 0 for r in result["results"])
+    assert result["results"][0]["median_over_first"] == 1.0
+    assert result["machine"]["cores"] >= 1 and "1.000x the first" in proc.stdout
+    bad = run_script(["benchmarks/litert_ab.py", f"--files={files[0]}"], check=False)
+    assert bad.returncode != 0 and "two or more" in bad.stderr
+
+
 def test_parity_script_compares_outputs_and_errors(exports, tmp_path):
     out = tmp_path / "parity.json"
     proc = run_script(["benchmarks/litert_parity.py", f"--saved_model={exports['saved']}",

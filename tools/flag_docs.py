@@ -31,6 +31,8 @@ COMMANDS = (
     ("python benchmarks/evaluation.py", ["benchmarks/evaluation.py"], "evaluation.py"),
     ("python benchmarks/layers.py", ["benchmarks/layers.py"], "layers.py"),
     ("python benchmarks/latency.py", ["benchmarks/latency.py"], "latency.py"),
+    ("python benchmarks/litert_ab.py", ["benchmarks/litert_ab.py"], "litert_ab.py"),
+    ("python benchmarks/litert_parity.py", ["benchmarks/litert_parity.py"], "litert_parity.py"),
     ("python examples/stream_replay.py", ["examples/stream_replay.py"], "stream_replay.py"),
 )
 # Flags the commands define through shared helpers (--verbose, --checkpoint).
