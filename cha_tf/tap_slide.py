@@ -54,8 +54,8 @@ def fits(encoder, steps):
 
 def _concat(pieces):
     """``ops.concatenate(pieces, axis=1)`` as a tree of concatenations of at most four
-    inputs: XNNPACK runs those, a wider one falls back to LiteRT's kernel and
-    splits the delegated graph (one partition boundary per use)."""
+    inputs: XNNPACK runs those, where one of six fell back to LiteRT's kernel and
+    split the delegated graph (one partition boundary per use)."""
     while len(pieces) > 4:
         pieces = [ops.concatenate(pieces[i:i + 4], axis=1) if len(pieces[i:i + 4]) > 1
                   else pieces[i] for i in range(0, len(pieces), 4)]

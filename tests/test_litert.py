@@ -67,6 +67,19 @@ def test_litert_export_files_and_fp32_parity_with_the_saved_model(exports, recor
     assert 0 < error < 0.1 * np.abs(expected).max()  # quantised, yet the same forecast
 
 
+def test_xnnpack_runs_nearly_all_of_the_int8_graphs(exports):
+    """The ops XNNPACK does not take (gathers, uneven splits, concatenations of six
+    inputs) split the delegated graph, one partition per use; the rollout sliding
+    by tap products uses none of them: at most 3 partitions (138 before)."""
+    from ai_edge_litert.interpreter import Interpreter
+    for name in ("forecast_int8.tflite", "stream_int8.tflite"):
+        interpreter = Interpreter(model_path=os.path.join(exports["litert"], name),
+                                  num_threads=1)
+        ops = interpreter._get_ops_details()
+        assert sum(op["op_name"] == "DELEGATE" for op in ops) <= 3, name
+        assert sum(op["op_name"] == "FULLY_CONNECTED" for op in ops) > 25  # unrolled steps
+
+
 def test_litert_model_rejects_bad_input_naming_the_file(exports, recording):
     from cha_tf.litert import LiteRTModel
     path = os.path.join(exports["litert"], "forecast_fp32.tflite")
