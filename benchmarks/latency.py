@@ -52,11 +52,6 @@ _CHILD = flags.DEFINE_string("child", None, "(internal) time this one graph and 
 _CHILD_PATHS = flags.DEFINE_string("child_paths", None, "(internal) the exports, as JSON.")
 
 
-def cpu_record():
-    from cha_tf.hardware import cpu_record as record
-    return record()
-
-
 def needed_exports(graphs):
     """The exports ``graphs`` time: of saved_model, saved_model_xla, litert."""
     needed = set()
@@ -238,6 +233,7 @@ def main(argv):
     if unknown:
         raise app.UsageError(f"--graphs: unknown {', '.join(sorted(unknown))}; choose from "
                              f"{', '.join(GRAPHS)}")
+    from cha_tf.hardware import cpu_record
     export_dir = _EXPORT_DIR.value or tempfile.mkdtemp(prefix="cha_latency_")
     paths = exports(_MODEL_DIR.value, export_dir, needed_exports(_GRAPHS.value))
     result = {"model_dir": _MODEL_DIR.value, "threads": threads, "machine": cpu_record(),

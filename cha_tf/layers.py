@@ -329,7 +329,7 @@ class HierarchicalConv1D(keras.layers.Layer):
         # Static [?, T, N*F] even with an unknown batch (the slices above lose it).
         return ops.reshape(out, (-1, steps, self.num_nodes * self.filters))
 
-    # Sliding by tap products (``HierarchicalEncoder.slide_window_taps``): a
+    # Sliding by tap products (``cha_tf.tap_slide.TapSlider``): a
     # convolution output is ``bias + sum_k W_k x[t + k - left]``, so each input
     # row's products with the K taps, once computed, serve every output that
     # reads the row. A window slid by one frame then computes the products of

@@ -26,6 +26,11 @@ from cha_tf import tap_slide
 
 __all__ = ["state_names", "state_shapes", "initial_state", "stream_step"]
 
+# The short encoder's state: its level outputs, or (sliding by tap products)
+# TapSlider.state(): the stable rows' tap products per level, the stable outputs.
+SHORT_OUTPUTS = ("short_h1", "short_h2", "short_h3")
+SHORT_TAPS = ("short_taps1", "short_taps2", "short_taps3", "short_h3")
+
 
 def _check_streamable(model):
     if model.encoder_type != "chm":
@@ -33,15 +38,10 @@ def _check_streamable(model):
                          f"encoder_type is {model.encoder_type!r}")
 
 
-def _taps(model):
-    return model.slides_by_taps
-
-
 def state_names(model):
     """The names of a stream's state, in the order of the ``stream_step`` signatures."""
     _check_streamable(model)
-    short = (("short_taps1", "short_taps2", "short_taps3", "short_h3") if _taps(model)
-             else ("short_h1", "short_h2", "short_h3"))
+    short = SHORT_TAPS if model.slides_by_taps else SHORT_OUTPUTS
     return ("history", "long_h1", "long_h2", "long_h3") + short
 
 
@@ -54,9 +54,8 @@ def state_shapes(model):
     shapes = {"history": (model.observed_frames, model.num_dims)}
     for prefix, encoder, frames in (("long", model.long_encoder, model.observed_frames),
                                     ("short", model.short_encoder, model.short_window)):
-        if prefix == "short" and _taps(model):
-            short = tap_slide.TapSlider.state_shapes(encoder, frames)
-            shapes.update(zip(state_names(model)[-4:], short))
+        if prefix == "short" and model.slides_by_taps:
+            shapes.update(zip(SHORT_TAPS, tap_slide.TapSlider.state_shapes(encoder, frames)))
             continue
         for i, level in enumerate(encoder.levels, start=1):
             shapes[f"{prefix}_h{i}"] = (frames, level.num_nodes * level.filters)
@@ -83,16 +82,15 @@ def stream_step(model, frame, state):
     window = history[:, -c:, :]
     weights = model.rollout_weights()
     encoder = model.short_encoder
-    if _taps(model):
-        names = state_names(model)[-4:]
+    if model.slides_by_taps:
         slider = tap_slide.TapSlider(encoder, weights, c)
-        slider.resume([state[n] for n in names])
+        slider.resume([state[n] for n in SHORT_TAPS])
         first_window = (slider.slide(window[:, -1:]), slider)
-        short = dict(zip(names, slider.state()))
+        short = dict(zip(SHORT_TAPS, slider.state()))
     else:
-        short_levels = tuple(state[f"short_h{i}"] for i in (1, 2, 3))
-        first_window = encoder.slide_window(short_levels, window, weights)
-        short = {f"short_h{i}": x for i, x in enumerate(first_window[1], start=1)}
+        first_window = encoder.slide_window(tuple(state[n] for n in SHORT_OUTPUTS), window,
+                                            weights)
+        short = dict(zip(SHORT_OUTPUTS, first_window[1]))
     buffer = ops.pad(window, [[0, 0], [0, model.horizon], [0, 0]])
     rollout = model._rollout_sliding(buffer, long_feature, weights, first_window)
     next_state = {"history": history}
