@@ -275,6 +275,8 @@ class CHA(keras.Model):
             else:
                 first_window = encoder.encode_window(window, weights)
         feature, levels = first_window
+        if taps:  # the heads of the windows that read only the seed, batched
+            levels.precompute_heads(self.short_window)
         buffer = self._write(buffer, 0, self._decode(long_feature, feature, window))
 
         def step(k, state):

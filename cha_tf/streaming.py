@@ -11,7 +11,10 @@ frames up to float rounding.
 Where the model slides by tap products (``CHA.slides_by_taps``: the LiteRT
 export's) the short encoder's state is, per level, the tap products of its
 stable input rows and the last level's stable outputs
-(``cha_tf.tap_slide.TapSlider``) in place of its three level outputs.
+and the output FC's terms of the heads of the next 8 windows, which read
+only observed frames (``cha_tf.tap_slide.TapSlider``), in place of its three
+level outputs; a push then computes the heads of 17 of its 25 windows (one
+of them new among the observed-only ones) where a fresh forecast computes 25.
 
 The state starts as zeros. Every kept output was computed when the frames of its
 receptive field were already the ones in the window, so after ``observed_frames``
@@ -27,9 +30,10 @@ from cha_tf import tap_slide
 __all__ = ["state_names", "state_shapes", "initial_state", "stream_step"]
 
 # The short encoder's state: its level outputs, or (sliding by tap products)
-# TapSlider.state(): the stable rows' tap products per level, the stable outputs.
+# TapSlider.state(): the stable rows' tap products per level, the stable outputs
+# and the head terms of the windows after the first whose heads read observed frames.
 SHORT_OUTPUTS = ("short_h1", "short_h2", "short_h3")
-SHORT_TAPS = ("short_taps1", "short_taps2", "short_taps3", "short_h3")
+SHORT_TAPS = ("short_taps1", "short_taps2", "short_taps3", "short_h3", "short_heads")
 
 
 def _check_streamable(model):
@@ -86,6 +90,7 @@ def stream_step(model, frame, state):
         slider = tap_slide.TapSlider(encoder, weights, c)
         slider.resume([state[n] for n in SHORT_TAPS])
         first_window = (slider.slide(window[:, -1:]), slider)
+        slider.precompute_heads(c)  # the head of window c - head_reach is new
         short = dict(zip(SHORT_TAPS, slider.state()))
     else:
         first_window = encoder.slide_window(tuple(state[n] for n in SHORT_OUTPUTS), window,

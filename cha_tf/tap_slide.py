@@ -23,14 +23,25 @@ tail row becomes stable at each slide. The level recomputes its first
 ``A + left`` and last ``B + 1 + right`` outputs, which are the next level's new
 rows. It needs ``A + B + K - 1 <= T`` (13 <= 20 for the paper's model).
 
+The *head* of a window, its first ``a_out`` outputs (6) and the chain of head
+rows below them, depends only on the window's first ``a_out + levels * right``
+frames (12). Those are observed frames for the first ``T - 12`` windows of a
+rollout (windows 1..8 of the paper's model), so ``precompute_heads`` computes
+their heads in one batched product per level, and the output FC, being
+linear, splits into the head's term (``head_term``, pre-activation) and the
+other rows': a stream keeps the terms of the next push's first 8 windows in
+its state (the heads of 8 of 25 windows then cost nothing: 14 M of 34 M
+multiply-adds a step).
+
 The unrolled rollout holds each step's tensors in Python lists, so this form
 serves ``rollout="unrolled"`` graphs (``CHA._rollout_sliding``); a streaming
-state carries the stable rows of the previous window (``state_shapes``).
+state carries the stable rows of the previous window and the head terms
+(``state_shapes``).
 """
 
 from keras import ops
 
-__all__ = ["TapSlider", "fits"]
+__all__ = ["TapSlider", "cached_heads", "fits", "head_reach"]
 
 
 def _spans(encoder):
@@ -52,14 +63,28 @@ def fits(encoder, steps):
     return all(a_ + b_ + k - 1 <= steps for a_, b_ in spans) and a + b < steps
 
 
-def _concat(pieces):
-    """``ops.concatenate(pieces, axis=1)`` as a tree of concatenations of at most four
+def _concat(pieces, axis=1):
+    """``ops.concatenate(pieces, axis)`` as a tree of concatenations of at most four
     inputs: XNNPACK runs those, where one of six fell back to LiteRT's kernel and
     split the delegated graph (one partition boundary per use)."""
     while len(pieces) > 4:
-        pieces = [ops.concatenate(pieces[i:i + 4], axis=1) if len(pieces[i:i + 4]) > 1
+        pieces = [ops.concatenate(pieces[i:i + 4], axis=axis) if len(pieces[i:i + 4]) > 1
                   else pieces[i] for i in range(0, len(pieces), 4)]
-    return ops.concatenate(pieces, axis=1) if len(pieces) > 1 else pieces[0]
+    return ops.concatenate(pieces, axis=axis) if len(pieces) > 1 else pieces[0]
+
+
+def head_reach(encoder):
+    """Frames a window's head (its first ``a_out`` outputs) depends on: its first
+    ``a_out + levels * right``."""
+    _, (a, _) = _spans(encoder)
+    k = encoder.kernel_size
+    return a + len(encoder.levels) * (k - 1 - (k - 1) // 2)
+
+
+def cached_heads(encoder, steps):
+    """How many head terms a stream carries: the windows after the first whose
+    heads read only observed frames (``steps - head_reach``; 8 for 20 frames)."""
+    return max(0, steps - head_reach(encoder))
 
 
 class _Rows:
@@ -99,9 +124,12 @@ class TapSlider:
 
     ``start(window)`` encodes a first window; ``slide(frame)`` the next one,
     ``frame`` ``[B, 1, d]`` its new last frame; both return the encoder's
-    feature ``[B, units]``. A stream resumes with ``resume(state)`` and saves
-    with ``state()``: per level the stable rows' tap products, then the last
-    level's stable outputs (``state_shapes``).
+    feature ``[B, units]``. ``precompute_heads(observed)`` computes, batched,
+    the head terms of the coming windows whose heads read only the first
+    ``observed`` frames; ``slide`` then skips their heads. A stream resumes with
+    ``resume(state)`` and saves with ``state()``: per level the stable rows' tap
+    products, the last level's stable outputs, and the head terms of the next
+    window's ``cached_heads`` following windows (``state_shapes``).
     """
 
     def __init__(self, encoder, weights, steps):
@@ -115,6 +143,9 @@ class TapSlider:
         self.rows = [_Rows() for _ in encoder.levels]
         self.outputs = _Rows()
         self.start_frame = 0  # absolute index of the window's first frame
+        self.heads = {}  # window start -> its head term [B, units] (pre-activation)
+        self.head_outputs = self.output_span[0]
+        self.num_heads = cached_heads(encoder, steps)
 
     @staticmethod
     def state_shapes(encoder, steps):
@@ -125,10 +156,33 @@ class TapSlider:
         shapes = [(steps - a_ - b_, k * level.num_nodes * level.filters)
                   for (a_, b_), level in zip(spans, encoder.levels)]
         last = encoder.levels[-1]
-        return shapes + [(steps - a - b, last.num_nodes * last.filters)]
+        heads = [(cached_heads(encoder, steps), encoder.units)]
+        return shapes + [(steps - a - b, last.num_nodes * last.filters)] + heads
 
-    def _feature(self, outputs):
-        return self.encoder._feature(outputs, False, self.weights[3])
+    def _fc_kernels(self):
+        """The output FC's kernel split at the head rows: ``[a_out * C, units]`` and
+        ``[(T - a_out) * C, units]``, and its bias."""
+        kernel, bias = self.weights[3]  # [frames, channels, units]
+        _, channels, units = kernel.shape
+        a = self.head_outputs
+        return (ops.reshape(kernel[:a], (a * channels, units)),
+                ops.reshape(kernel[a:], ((self.steps - a) * channels, units)), bias)
+
+    def _flat_product(self, rows, kernel):
+        return ops.matmul(ops.reshape(rows, (-1, rows.shape[1] * rows.shape[2])), kernel)
+
+    def head_term(self, head):
+        """The output FC's pre-activation term of a window's head outputs
+        ``[B, a_out, C]``: ``FC(flat(outputs)) = act(head_term + rest term + bias)``."""
+        return self._flat_product(head, self._fc_kernels()[0])
+
+    def _feature(self, head_term, rest):
+        """The encoder's feature from the head term and the other output rows."""
+        _, kernel, bias = self._fc_kernels()
+        x = head_term + self._flat_product(rest, kernel) + bias
+        if self.encoder.feature_activation == "leaky_relu":
+            x = ops.leaky_relu(x, negative_slope=self.encoder.negative_slope)
+        return x
 
     def _pad(self, pieces):
         zeros = ops.zeros_like(pieces[0][:, :1])
@@ -145,42 +199,75 @@ class TapSlider:
             x = level.tap_sum(self._pad([products]), weights)
         a, b = self.output_span
         self.outputs.add(a, x[:, a:t - b])
-        return self._feature(x)
+        return self._feature(self.head_term(x[:, :a]), x[:, a:])
 
     def resume(self, state):
         """Continue a stream: ``state`` as ``state()`` returned for the previous window."""
-        for rows, kept, (a, _) in zip(self.rows, state, self.spans):
+        levels = len(self.rows)
+        for rows, kept, (a, _) in zip(self.rows, state[:levels], self.spans):
             rows.add(a - 1, kept)
-        self.outputs.add(self.output_span[0] - 1, state[-1])
+        self.outputs.add(self.output_span[0] - 1, state[levels])
+        heads = state[levels + 1]
+        for i in range(self.num_heads):  # slice + reshape: XNNPACK runs those
+            self.heads[i] = ops.reshape(heads[:, i:i + 1], (-1, heads.shape[-1]))
         self.start_frame = -1
 
     def state(self):
-        """The current window's stable rows, to ``resume`` the next window from."""
-        t = self.steps
-        kept = [_concat(rows.get(self.start_frame + a, self.start_frame + t - b))
-                for rows, (a, b) in zip(self.rows, self.spans)]
+        """The current window's stable rows and the head terms of the windows after
+        it, to ``resume`` the next window from (after ``precompute_heads``)."""
+        t, s = self.steps, self.start_frame
+        kept = [_concat(rows.get(s + a, s + t - b)) for rows, (a, b) in zip(self.rows, self.spans)]
         a, b = self.output_span
-        return kept + [_concat(self.outputs.get(self.start_frame + a, self.start_frame + t - b))]
+        missing = [w for w in range(s + 1, s + 1 + self.num_heads) if w not in self.heads]
+        if missing:
+            raise ValueError(f"no head terms of windows {missing}: call precompute_heads first")
+        heads = _concat([self.heads[w][:, None] for w in range(s + 1, s + 1 + self.num_heads)])
+        return kept + [_concat(self.outputs.get(s + a, s + t - b)), heads]
+
+    def precompute_heads(self, observed):
+        """Head terms of the windows after the current one whose heads read only the
+        frames before absolute frame ``observed`` (and are not known yet): one
+        batched product per level, the windows stacked on the batch axis."""
+        reach = head_reach(self.encoder)
+        starts = [w for w in range(self.start_frame + 1, observed - reach + 1)
+                  if w not in self.heads]
+        if not starts:
+            return
+        k, n = self.encoder.kernel_size, len(starts)
+        head = None  # per window its head rows at the level's input, [n*B, a, C]
+        for level, rows, weights, (a, _) in zip(self.encoder.levels, self.rows, self.weights,
+                                                 self.spans):
+            stable = _concat([_concat(rows.get(w + a, w + a + k - 1)) for w in starts], axis=0)
+            block = [stable] if head is None else [level.tap_products(head, weights), stable]
+            zeros = ops.zeros_like(stable[:, :1])
+            head = level.tap_sum(_concat([zeros] * self.left + block), weights)
+        units = self.encoder.units
+        terms = ops.reshape(self.head_term(head), (n, -1, units))
+        for i, w in enumerate(starts):
+            self.heads[w] = ops.reshape(terms[i:i + 1], (-1, units))
 
     def slide(self, frame):
-        """Slide the window one frame on, ``frame`` ``[B, 1, d]`` its new last frame."""
+        """Slide the window one frame on, ``frame`` ``[B, 1, d]`` its new last frame;
+        a head term of ``precompute_heads`` (or the stream state) skips the head."""
         self.start_frame += 1
         s, t, k = self.start_frame, self.steps, self.encoder.kernel_size
+        known = self.heads.get(s)
         head, tail = None, frame  # the new rows of H1: none at the head, the new frame
         for level, rows, weights, (a, b) in zip(self.encoder.levels, self.rows, self.weights,
                                                  self.spans):
-            new = tail if head is None else _concat([head, tail])
+            new = tail if head is None or known is not None else _concat([head, tail])
             products = level.tap_products(new, weights)  # one product for both ends
-            head_products, tail_products = products[:, :a], products[:, a:]
+            head_products, tail_products = products[:, :-b - 1], products[:, -b - 1:]
             rows.add(s + t - b - 1, tail_products[:, :1])
             # Outputs [0, a + left) read rows [-left, a + k - 1); [t - b - 1 - right, t)
             # read rows [t - b - k, t + right). Rows outside the window are zeros.
-            head_rows = ([head_products] if a else []) + rows.get(s + a, s + a + k - 1)
-            tail_rows = rows.get(s + t - b - k, s + t - b - 1) + [tail_products]
             zeros = ops.zeros_like(tail_products[:, :1])
-            head = level.tap_sum(_concat([zeros] * self.left + head_rows), weights)
+            if known is None:
+                head_rows = ([head_products] if a else []) + rows.get(s + a, s + a + k - 1)
+                head = level.tap_sum(_concat([zeros] * self.left + head_rows), weights)
+            tail_rows = rows.get(s + t - b - k, s + t - b - 1) + [tail_products]
             tail = level.tap_sum(_concat(tail_rows + [zeros] * self.right), weights)
         a, b = self.output_span
         self.outputs.add(s + t - b - 1, tail[:, :1])
-        outputs = _concat([head] + self.outputs.get(s + a, s + t - b - 1) + [tail])
-        return self._feature(outputs)
+        rest = _concat(self.outputs.get(s + a, s + t - b - 1) + [tail])
+        return self._feature(self.head_term(head) if known is None else known, rest)

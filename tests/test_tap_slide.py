@@ -48,6 +48,9 @@ def test_slider_resumes_from_its_state_as_a_stream_does():
     first = tap_slide.TapSlider(enc, weights, 20)
     first.start(frames[:, :20])
     first.slide(frames[:, 20:21])
+    with pytest.raises(ValueError, match=r"no head terms of windows \[2, .*precompute_heads"):
+        first.state()
+    first.precompute_heads(21)  # windows 2..9 read only frames 0..20
     state = first.state()
     assert [tuple(s.shape[1:]) for s in state] == tap_slide.TapSlider.state_shapes(enc, 20)
     want = first.slide(frames[:, 21:22])
@@ -58,6 +61,33 @@ def test_slider_resumes_from_its_state_as_a_stream_does():
     cold = tap_slide.TapSlider(enc, weights, 20)
     cold.resume([np.zeros_like(np.asarray(s)) for s in state])
     assert not np.allclose(np.asarray(cold.slide(frames[:, 21:22])), np.asarray(want), atol=1e-3)
+
+
+@pytest.mark.parametrize("kernel_size", [5, 3])
+def test_precomputed_heads_are_those_of_the_slid_windows(kernel_size):
+    """precompute_heads batches the heads of the windows that read only observed
+    frames (8 after the first for 20 frames and kernel 5: head_reach 12); slides
+    that take them give encode_window's feature (fp32, 1e-5), and they are what
+    those slides use (a wrong term changes the feature)."""
+    enc, rng, dims = _randomized_encoder(H36M, 8, kernel_size)
+    frames = rng.normal(size=(2, 30, dims)).astype("float32")
+    reach = tap_slide.head_reach(enc)
+    assert reach == (12 if kernel_size == 5 else 6)
+    assert tap_slide.cached_heads(enc, 20) == 20 - reach
+    slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
+    slider.start(frames[:, :20])
+    slider.precompute_heads(20)
+    assert sorted(slider.heads) == list(range(1, 21 - reach))
+    for t in range(20, 30):
+        got = slider.slide(frames[:, t:t + 1])
+        want, _ = enc.encode_window(frames[:, t - 19:t + 1])
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
+    wrong = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
+    wrong.start(frames[:, :20])
+    wrong.heads[1] = np.zeros((2, enc.units), "float32")
+    want, _ = enc.encode_window(frames[:, 1:21])
+    assert not np.allclose(np.asarray(wrong.slide(frames[:, 20:21])), np.asarray(want),
+                           atol=1e-3)
 
 
 def test_too_short_a_window_is_refused_and_the_model_slides_by_outputs():
@@ -100,11 +130,13 @@ def test_stream_by_tap_products_matches_fresh_forecasts():
         w.assign(0.1 * rng.normal(size=w.shape).astype("float32"))
     model.slide_by = "tap_products"
     names = streaming.state_names(model)
-    assert names[-4:] == ("short_taps1", "short_taps2", "short_taps3", "short_h3")
+    assert names[-5:] == ("short_taps1", "short_taps2", "short_taps3", "short_h3",
+                          "short_heads")
     shapes = streaming.state_shapes(model)
     assert list(shapes) == list(names)
-    assert [shapes[n] for n in names[-4:]] == tap_slide.TapSlider.state_shapes(
+    assert [shapes[n] for n in names[-5:]] == tap_slide.TapSlider.state_shapes(
         model.short_encoder, 20)
+    assert shapes["short_heads"] == (8, 8)  # 8 windows' head terms, 8 feature units
     frames = rng.normal(size=(58, 54)).astype("float32")
     state = streaming.initial_state(shapes)
     step = tf.function(lambda f, s: streaming.stream_step(model, f, s))
