@@ -1,11 +1,12 @@
 """The hierarchical 1D convolution: one H level of the CHA encoder."""
 
 import keras
+import numpy as np
 from keras import ops
 
 from cha_tf.choices import IMPLEMENTATIONS  # re-exported here
 
-__all__ = ["HierarchicalConv1D", "IMPLEMENTATIONS"]
+__all__ = ["HierarchicalConv1D", "IMPLEMENTATIONS", "select_taps"]
 
 
 def _consecutive(channels):
@@ -72,6 +73,23 @@ def _conv_im2col(inputs, kernel):
         return d_inputs, d_kernel
 
     return outputs, grad
+
+
+def select_taps(rows, kernel_size, zeros_before=0, zeros_after=0):
+    """The 0/1 matrix ``[T, rows * K]`` of ``HierarchicalConv1D.tap_sum``: output t
+    takes tap j of row ``t + j - zeros_before`` (row r's tap j in column ``r * K + j``);
+    the zero rows around the block select nothing."""
+    steps = rows + zeros_before + zeros_after - (kernel_size - 1)
+    if steps < 1:
+        raise ValueError(f"{rows} rows and {zeros_before} + {zeros_after} zero rows give no "
+                         f"output of a kernel of {kernel_size}")
+    select = np.zeros((steps, rows * kernel_size), np.float32)
+    for t in range(steps):
+        for j in range(kernel_size):
+            r = t + j - zeros_before
+            if 0 <= r < rows:
+                select[t, r * kernel_size + j] = 1.0
+    return select
 
 
 @keras.saving.register_keras_serializable(package="cha_tf")
@@ -385,18 +403,21 @@ class HierarchicalConv1D(keras.layers.Layer):
         products = ops.concatenate(products, axis=-1) if n > 1 else products[0]
         return ops.reshape(products, (-1, r, k * n * f))
 
-    def tap_sum(self, block, prepared):
-        """Activations ``[B, R - K + 1, N*F]`` of the 'valid' outputs over ``block``, the
-        ``tap_products`` of ``R`` consecutive input rows (zero rows standing for
-        the 'same' padding): output t sums tap j of row ``t + j``."""
+    def tap_sum(self, block, prepared, zeros_before=0, zeros_after=0):
+        """Activations ``[B, R + zeros_before + zeros_after - K + 1, N*F]`` of the 'valid'
+        outputs over ``block``, the ``tap_products`` of ``R`` consecutive input rows,
+        with that many zero rows before and after it (the 'same' padding): output t
+        sums tap j of row ``t + j``. One product with a constant 0/1 matrix that
+        picks those taps (``select_taps``) in place of K slices and K - 1 adds: a
+        quarter fewer ops in the LiteRT rollout (XNNPACK hands each op to its
+        threads, which costs more than the small op itself)."""
         _, bias = prepared
         k = self.kernel_size
         channels = self.num_nodes * self.filters
-        steps = block.shape[1] - (k - 1)
-        total = None
-        for j in range(k):  # slices and adds: XNNPACK runs them (a gather it does not)
-            tap = block[:, j:j + steps, j * channels:(j + 1) * channels]
-            total = tap if total is None else total + tap
+        rows = block.shape[1]
+        select = select_taps(rows, k, zeros_before, zeros_after)
+        taps = ops.reshape(block, (-1, rows * k, channels))  # row r's tap j at r * K + j
+        total = ops.matmul(ops.cast(select[None], block.dtype), taps)
         return self._activation(total + bias)
 
     def compute_output_shape(self, input_shape):

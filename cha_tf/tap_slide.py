@@ -8,7 +8,7 @@ except the few near its ends whose own receptive field met the padding or the
 new frame; ``TapSlider`` computes the tap products of those rows only, keeps
 the products of the others by absolute row (tensors of earlier steps, never
 copied into a shifted cache), and sums the outputs near the window's ends from
-them. With kernel 5 and the 20-frame short window a slide computes the
+them (``HierarchicalConv1D.tap_sum``: one product with a 0/1 matrix each). With kernel 5 and the 20-frame short window a slide computes the
 products of 1, 5 and 9 rows at H1, H2, H3 where
 ``HierarchicalEncoder.slide_window`` computes 6, 10 and 14 whole output
 positions: for H3.6M 34 M multiply-adds per rollout step against 56 M in the
@@ -184,10 +184,6 @@ class TapSlider:
             x = ops.leaky_relu(x, negative_slope=self.encoder.negative_slope)
         return x
 
-    def _pad(self, pieces):
-        zeros = ops.zeros_like(pieces[0][:, :1])
-        return _concat([zeros] * self.left + pieces + [zeros] * self.right)
-
     def start(self, window):
         """Encode ``window`` ``[B, T, d]`` from scratch (its first frame is row 0)."""
         t = self.steps
@@ -196,7 +192,7 @@ class TapSlider:
                                                  self.spans):
             products = level.tap_products(x, weights)
             rows.add(a, products[:, a:t - b])
-            x = level.tap_sum(self._pad([products]), weights)
+            x = level.tap_sum(products, weights, self.left, self.right)
         a, b = self.output_span
         self.outputs.add(a, x[:, a:t - b])
         return self._feature(self.head_term(x[:, :a]), x[:, a:])
@@ -239,8 +235,7 @@ class TapSlider:
                                                  self.spans):
             stable = _concat([_concat(rows.get(w + a, w + a + k - 1)) for w in starts], axis=0)
             block = [stable] if head is None else [level.tap_products(head, weights), stable]
-            zeros = ops.zeros_like(stable[:, :1])
-            head = level.tap_sum(_concat([zeros] * self.left + block), weights)
+            head = level.tap_sum(_concat(block), weights, zeros_before=self.left)
         units = self.encoder.units
         terms = ops.reshape(self.head_term(head), (n, -1, units))
         for i, w in enumerate(starts):
@@ -261,12 +256,11 @@ class TapSlider:
             rows.add(s + t - b - 1, tail_products[:, :1])
             # Outputs [0, a + left) read rows [-left, a + k - 1); [t - b - 1 - right, t)
             # read rows [t - b - k, t + right). Rows outside the window are zeros.
-            zeros = ops.zeros_like(tail_products[:, :1])
             if known is None:
                 head_rows = ([head_products] if a else []) + rows.get(s + a, s + a + k - 1)
-                head = level.tap_sum(_concat([zeros] * self.left + head_rows), weights)
+                head = level.tap_sum(_concat(head_rows), weights, zeros_before=self.left)
             tail_rows = rows.get(s + t - b - k, s + t - b - 1) + [tail_products]
-            tail = level.tap_sum(_concat(tail_rows + [zeros] * self.right), weights)
+            tail = level.tap_sum(_concat(tail_rows), weights, zeros_after=self.right)
         a, b = self.output_span
         self.outputs.add(s + t - b - 1, tail[:, :1])
         rest = _concat(self.outputs.get(s + a, s + t - b - 1) + [tail])

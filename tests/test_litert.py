@@ -75,8 +75,9 @@ def test_xnnpack_runs_nearly_all_of_the_int8_graphs(exports):
     for name in ("forecast_int8.tflite", "stream_int8.tflite"):
         interpreter = Interpreter(model_path=os.path.join(exports["litert"], name),
                                   num_threads=1)
+        interpreter.allocate_tensors()  # the delegate's partitions exist from here on
         ops = interpreter._get_ops_details()
-        assert sum(op["op_name"] == "DELEGATE" for op in ops) <= 3, name
+        assert 1 <= sum(op["op_name"] == "DELEGATE" for op in ops) <= 3, name
         assert sum(op["op_name"] == "FULLY_CONNECTED" for op in ops) > 25  # unrolled steps
 
 

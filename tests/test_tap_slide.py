@@ -63,6 +63,29 @@ def test_slider_resumes_from_its_state_as_a_stream_does():
     assert not np.allclose(np.asarray(cold.slide(frames[:, 21:22])), np.asarray(want), atol=1e-3)
 
 
+@pytest.mark.parametrize("before,after", [(2, 2), (2, 0), (0, 2), (0, 0)])
+def test_tap_sum_picks_tap_j_of_row_t_plus_j_with_virtual_zero_rows(before, after):
+    """tap_sum's 0/1 product equals summing tap j of row t + j over the block padded
+    with zero rows (the definition), and the zero rows need not exist."""
+    from cha_tf.layers import select_taps
+    enc, rng, _ = _randomized_encoder(H36M, 9)
+    level = enc.h2
+    weights = level.prepare_tap_weights()
+    k, channels = level.kernel_size, level.num_nodes * level.filters
+    block = rng.normal(size=(2, 7, k * channels)).astype("float32")
+    padded = np.concatenate([np.zeros((2, before, k * channels), "float32"), block,
+                             np.zeros((2, after, k * channels), "float32")], axis=1)
+    steps = padded.shape[1] - (k - 1)
+    total = sum(padded[:, j:j + steps, j * channels:(j + 1) * channels] for j in range(k))
+    want = np.asarray(level._activation(total + np.asarray(weights[1])))
+    got = np.asarray(level.tap_sum(block, weights, before, after))
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    assert select_taps(7, k, before, after).sum() == k * steps - (
+        sum(max(0, before - t) for t in range(k)) + sum(max(0, after - t) for t in range(k)))
+    with pytest.raises(ValueError, match="2 rows and 0 \\+ 1 zero rows give no output"):
+        select_taps(2, k, 0, 1)
+
+
 @pytest.mark.parametrize("kernel_size", [5, 3])
 def test_precomputed_heads_are_those_of_the_slid_windows(kernel_size):
     """precompute_heads batches the heads of the windows that read only observed
