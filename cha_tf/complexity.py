@@ -153,6 +153,39 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 
 
+def head_macs(skeleton="h36m", window=20, kernel=5, filters=(64, 256, 320), feature_units=256):
+    """Multiply-adds of one window's head in a slide by tap products (the products of
+    the head rows, 0 / 2 / 4 at H1 / H2 / H3 with kernel 5, and the output FC's
+    term of the first 6 outputs): what a stream skips for each window whose head
+    term it kept (``cha_tf.tap_slide``)."""
+    left = (kernel - 1) // 2
+    layers = chm_layers(skeleton, frames=window, filters=filters, units=feature_units,
+                        kernel=kernel)
+    products = sum(level * left * l["params"] for level, l in enumerate(layers[:3]))
+    outputs = 3 * left  # the last level's head outputs (a + left)
+    channels = layers[2]["nodes"] * layers[2]["cout"]
+    return products + outputs * channels * feature_units
+
+
+def stream_macs(skeleton="h36m", observed=50, window=20, horizon=25, kernel=5,
+                filters=(64, 256, 320), feature_units=256, decoder_units=256):
+    """Multiply-adds of one push of a LiteRT stream (``cha_tf.streaming.stream_step``
+    sliding by tap products): the long encoder slid by outputs, 25 slides by tap
+    products, the decoder, less the heads of the ``tap_slide.cached_heads``
+    windows whose FC terms the state kept."""
+    d = len(get_skeleton(skeleton).used_dims)
+    widths = {"filters": tuple(filters), "units": feature_units}
+    decoder = 2 * feature_units * decoder_units + decoder_units * d
+    long_positions = [observed if a + b >= observed else 2 * max(a, b)
+                      for a, b in slide_recompute_spans(kernel)]
+    long_slide = encoder_macs("chm", skeleton, observed, long_positions, **widths)
+    slid = encoder_macs("chm", skeleton, window, tap_product_rows(kernel), **widths)
+    right = kernel - 1 - (kernel - 1) // 2
+    cached = max(0, window - (3 * ((kernel - 1) // 2) + 3 * right))
+    heads = head_macs(skeleton, window, kernel, filters, feature_units)
+    return long_slide + horizon * (slid + decoder) - cached * heads
+
+
 def forecast_weight_reads(skeleton="h36m", observed=50, window=20, horizon=25, kernel=5,
                           units=256, decoder_units=256):
     """Weights (kernels and biases) one batch-1 CHA forecast reads from memory.
@@ -188,7 +221,8 @@ def report(skeleton="h36m", with_keras=True):
                "cha_reuse_convolutions": forecast_macs(skeleton, reuse_convolutions=True),
                "cha_tap_products": forecast_macs(skeleton, reuse_convolutions=True,
                                                  slide_by="tap_products"),
-               "cem": forecast_macs(skeleton, "cem")},
+               "cem": forecast_macs(skeleton, "cem"),
+               "cha_stream_push": stream_macs(skeleton)},
            "forecast_weight_reads": forecast_weight_reads(skeleton),
            "paper": PAPER}
     out["compute_ratio"] = out["cem_mult_adds"] / out["chm_mult_adds"]
@@ -225,6 +259,8 @@ def format_report(r):
               f"{m['cha_reuse_convolutions'] / 1e6:,.0f}M, sliding by tap products "
               f"{m['cha_tap_products'] / 1e6:,.0f}M); CEM {m['cem'] / 1e6:,.0f}M; "
               f"ratio {m['cem'] / m['cha']:.1f}",
+              f"  one push of a LiteRT stream (long encoder slid, 25 slides by tap products, 8 "
+              f"heads kept): {m['cha_stream_push'] / 1e6:,.0f}M",
               f"Weights one batch-1 CHA forecast reads (long encoder once, short encoder and "
               f"decoder 25 times): {r['forecast_weight_reads'] / 1e6:,.0f}M "
               f"({4 * r['forecast_weight_reads'] / 1e6:,.0f} MB in float32)"]

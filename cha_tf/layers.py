@@ -388,16 +388,23 @@ class HierarchicalConv1D(keras.layers.Layer):
         flat = ops.reshape(ops.cast(rows, self.compute_dtype), (-1, c))
         if self._split_cuts is None:
             return ops.reshape(ops.matmul(flat, kernels), (-1, r, k * n * f))
-        # Slices of the nodes' consecutive channels: XNNPACK runs slices, not the
+        # The nodes' consecutive channels by slices: XNNPACK runs slices, not the
         # uneven split ``_convolve`` takes for its cheaper gradient.
-        inputs = [flat[:, g[0]:g[0] + len(g)] if len(g) < c else flat for g in self.groups]
         if self._tap_batched():
             # [N, B*R, C_n] x [N, C_n, K*F]: one product (LiteRT: 1.2x faster than
-            # five for H2 on a 2-core AVX2 EPYC, int8 weights).
-            stacked = ops.concatenate([x[None] for x in inputs], axis=0)
+            # five for H2 on a 2-core AVX2 EPYC, int8 weights). Nodes that read the
+            # channels in order, C_n each (H2 of H3.6M), by a reshape and a transpose:
+            # 2 ops where the slices and their concatenation take 3N.
+            cn = len(self.groups[0])
+            if all(g[0] == i * cn for i, g in enumerate(self.groups)) and n * cn == c:
+                stacked = ops.transpose(ops.reshape(flat, (-1, n, cn)), (1, 0, 2))
+            else:
+                stacked = ops.concatenate([flat[None, :, g[0]:g[0] + cn] for g in self.groups],
+                                          axis=0)
             products = ops.matmul(stacked, kernels)  # [N, B*R, K*F]
             products = ops.transpose(ops.reshape(products, (n, -1, k, f)), (1, 2, 0, 3))
             return ops.reshape(products, (-1, r, k * n * f))
+        inputs = [flat[:, g[0]:g[0] + len(g)] if len(g) < c else flat for g in self.groups]
         products = [ops.reshape(ops.matmul(x, kernel), (-1, r, k, f))
                     for x, kernel in zip(inputs, kernels)]
         products = ops.concatenate(products, axis=-1) if n > 1 else products[0]

@@ -81,3 +81,43 @@ def test_slide_recompute_spans_match_the_encoder():
     assert slide_recompute_spans(5) == [(2, 3), (4, 5), (6, 7)]
     assert [a + b for a, b in slide_recompute_spans(5)] == [5, 9, 13]
     assert slide_recompute_spans(3, levels=2) == [(1, 2), (2, 3)]
+
+
+def test_head_macs_are_what_a_kept_head_term_saves_a_slide():
+    """A slide whose head term is known passes 1, 3, 5 rows to tap_products where
+    one without passes 1, 5, 9, and skips the FC term of the 6 head outputs:
+    head_macs counts those multiply-adds; a stream push skips 8 of them."""
+    from cha_tf import tap_slide
+    from cha_tf.complexity import forecast_macs, head_macs, stream_macs
+    from cha_tf.encoder import HierarchicalEncoder
+    from cha_tf.skeleton import H36M, build_hierarchy
+    filters, units = (4, 8, 8), 6
+    h = build_hierarchy(H36M)
+    enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=filters,
+                              units=units)
+    enc(np.zeros((1, 20, 54), "float32"))
+    seen = []
+    for level in enc.levels:
+        original = level.tap_products
+        level.tap_products = (lambda rows, w, original=original:
+                              seen.append(rows.shape[1]) or original(rows, w))
+    slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
+    slider.start(np.zeros((1, 20, 54), "float32"))
+    slider.precompute_heads(20)
+    seen.clear()
+    slider.slide(np.zeros((1, 1, 54), "float32"))  # window 1: its head term is kept
+    with_head = list(seen)
+    for _ in range(8):
+        slider.slide(np.zeros((1, 1, 54), "float32"))
+    seen.clear()
+    slider.slide(np.zeros((1, 1, 54), "float32"))  # window 10: no kept head
+    assert with_head == [1, 3, 5] and seen == [1, 5, 9]
+    per_row = [_count(level.kernels) for level in enc.levels]
+    fc_head = 6 * enc.h3.num_nodes * enc.h3.filters * units
+    saved = sum((b - a) * c for a, b, c in zip(with_head, seen, per_row)) + fc_head
+    assert head_macs("h36m", filters=filters, feature_units=units) == saved
+    assert tap_slide.cached_heads(enc, 20) == 8
+    # A push: less than a fresh forecast by tap products, by more than the 8 heads.
+    sizes = dict(filters=filters, feature_units=units, decoder_units=6)
+    fresh = forecast_macs("h36m", reuse_convolutions=True, slide_by="tap_products", **sizes)
+    assert stream_macs("h36m", **sizes) < fresh - 8 * saved
