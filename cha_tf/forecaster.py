@@ -10,8 +10,8 @@ The same interface runs a Keras model (a run or pretrained folder), an exported
 SavedModel (its ``stream_step`` signature) or a LiteRT export (its
 ``stream_*.tflite``). Each push runs ``cha_tf.streaming.stream_step``, which
 keeps what the slid window did not change (the long encoder's convolution
-outputs; the short encoder's outputs or, in LiteRT files, its tap products,
-``cha_tf.tap_slide``) and forecasts what a fresh batch-1 call on the last 50
+outputs; the short encoder's outputs or, in LiteRT files, its tap products and
+the head terms of the windows that read only observed frames, ``cha_tf.tap_slide``) and forecasts what a fresh batch-1 call on the last 50
 frames would, up to float rounding.
 """
 
