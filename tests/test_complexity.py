@@ -47,21 +47,29 @@ def test_forecast_macs_match_the_keras_kernels(sizes):
     assert reused - taps == (model.horizon - 1) * 5 * per_position
 
 
-def test_tap_product_rows_are_those_the_slider_computes():
-    """1, 5, 9 rows at H1/H2/H3: the rows TapSlider.slide passes to tap_products."""
-    from cha_tf.complexity import tap_product_rows
-    from cha_tf.skeleton import H36M, build_hierarchy
+def _counting_encoder(filters=(4, 8, 8), units=4):
+    """A small H3.6M CHM encoder whose levels record the rows each tap_products call
+    receives (in the returned list)."""
     from cha_tf.encoder import HierarchicalEncoder
-    from cha_tf import tap_slide
-    assert tap_product_rows(5) == [1, 5, 9] and tap_product_rows(3, levels=2) == [1, 3]
+    from cha_tf.skeleton import H36M, build_hierarchy
     h = build_hierarchy(H36M)
-    enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=(4, 8, 8), units=4)
+    enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=filters,
+                              units=units)
     enc(np.zeros((1, 20, 54), "float32"))
     seen = []
     for level in enc.levels:
         original = level.tap_products
         level.tap_products = (lambda rows, w, original=original:
                               seen.append(rows.shape[1]) or original(rows, w))
+    return enc, seen
+
+
+def test_tap_product_rows_are_those_the_slider_computes():
+    """1, 5, 9 rows at H1/H2/H3: the rows TapSlider.slide passes to tap_products."""
+    from cha_tf.complexity import tap_product_rows
+    from cha_tf import tap_slide
+    assert tap_product_rows(5) == [1, 5, 9] and tap_product_rows(3, levels=2) == [1, 3]
+    enc, seen = _counting_encoder()
     slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
     slider.start(np.zeros((1, 20, 54), "float32"))
     seen.clear()
@@ -89,18 +97,8 @@ def test_head_macs_are_what_a_kept_head_term_saves_a_slide():
     head_macs counts those multiply-adds; a stream push skips 8 of them."""
     from cha_tf import tap_slide
     from cha_tf.complexity import forecast_macs, head_macs, stream_macs
-    from cha_tf.encoder import HierarchicalEncoder
-    from cha_tf.skeleton import H36M, build_hierarchy
     filters, units = (4, 8, 8), 6
-    h = build_hierarchy(H36M)
-    enc = HierarchicalEncoder(h.h1_inputs, h.h2_inputs, h.h3_inputs, filters=filters,
-                              units=units)
-    enc(np.zeros((1, 20, 54), "float32"))
-    seen = []
-    for level in enc.levels:
-        original = level.tap_products
-        level.tap_products = (lambda rows, w, original=original:
-                              seen.append(rows.shape[1]) or original(rows, w))
+    enc, seen = _counting_encoder(filters, units)
     slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
     slider.start(np.zeros((1, 20, 54), "float32"))
     slider.precompute_heads(20)
