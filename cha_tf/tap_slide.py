@@ -8,8 +8,9 @@ except the few near its ends whose own receptive field met the padding or the
 new frame; ``TapSlider`` computes the tap products of those rows only, keeps
 the products of the others by absolute row (tensors of earlier steps, never
 copied into a shifted cache), and sums the outputs near the window's ends from
-them (``HierarchicalConv1D.tap_sum``: one product with a 0/1 matrix each). With kernel 5 and the 20-frame short window a slide computes the
-products of 1, 5 and 9 rows at H1, H2, H3 where
+them (``HierarchicalConv1D.tap_sum``: one product with a 0/1 matrix each). With
+kernel 5 and the 20-frame short window a slide computes the products of 1, 5
+and 9 rows at H1, H2, H3 where
 ``HierarchicalEncoder.slide_window`` computes 6, 10 and 14 whole output
 positions: for H3.6M 34 M multiply-adds per rollout step against 56 M in the
 LiteRT graph (``cha_tf.complexity.forecast_macs(slide_by="tap_products")``;
@@ -25,9 +26,9 @@ rows. It needs ``A + B + K - 1 <= T`` (13 <= 20 for the paper's model).
 
 The *head* of a window, its first ``a_out`` outputs (6) and the chain of head
 rows below them, depends only on the window's first ``a_out + levels * right``
-frames (12). Those are observed frames for the first ``T - 12`` windows of a
-rollout (windows 1..8 of the paper's model), so ``precompute_heads`` computes
-their heads in one batched product per level, and the output FC, being
+frames (12). Those are observed frames for windows 0 to ``T - 12`` of a
+rollout (0 to 8 in the paper's model), so ``precompute_heads`` computes the
+heads of windows 1 to 8 in one batched product per level, and the output FC, being
 linear, splits into the head's term (``head_term``, pre-activation) and the
 other rows': a stream keeps the terms of the next push's first 8 windows in
 its state (the heads of 8 of 25 windows then cost nothing: 14 M of 34 M
