@@ -69,15 +69,18 @@ def test_litert_export_files_and_fp32_parity_with_the_saved_model(exports, recor
 
 def test_xnnpack_runs_nearly_all_of_the_int8_graphs(exports):
     """The ops XNNPACK does not take (gathers, uneven splits, concatenations of six
-    inputs) split the delegated graph, one partition per use; the rollout sliding
-    by tap products uses none of them: at most 3 partitions (138 before)."""
+    inputs) split the delegated graph, one partition per use. The graphs hold 4 of
+    them, outside the rollout (2 gathers restoring the dropped dims, the long
+    encoder's 2 uneven splits): at most 5 partitions (3 in the paper's model's
+    files); one in the rollout would add one per step (138 before the tap-product
+    graph avoided them)."""
     from ai_edge_litert.interpreter import Interpreter
     for name in ("forecast_int8.tflite", "stream_int8.tflite"):
         interpreter = Interpreter(model_path=os.path.join(exports["litert"], name),
                                   num_threads=1)
         interpreter.allocate_tensors()  # the delegate's partitions exist from here on
         ops = interpreter._get_ops_details()
-        assert 1 <= sum(op["op_name"] == "DELEGATE" for op in ops) <= 3, name
+        assert 1 <= sum(op["op_name"] == "DELEGATE" for op in ops) <= 5, name
         assert sum(op["op_name"] == "FULLY_CONNECTED" for op in ops) > 25  # unrolled steps
 
 
