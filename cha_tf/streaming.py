@@ -12,8 +12,9 @@ Where the model slides by tap products (``CHA.slides_by_taps``: the LiteRT
 export's) the short encoder's state is, in place of its three level outputs,
 the tap products of each level's stable input rows, the last level's stable
 outputs, and the output FC's terms of the heads of the next 8 windows, which
-read only observed frames (``cha_tf.tap_slide.TapSlider``); a push then computes the heads of 17 of its 25 windows (one
-of them new among the observed-only ones) where a fresh forecast computes 25.
+read only observed frames (``cha_tf.tap_slide.TapSlider``); a push then
+computes the heads of 17 of its 25 windows (one of them new among the
+observed-only ones) where a fresh forecast computes 25.
 
 The state starts as zeros. Every kept output was computed when the frames of its
 receptive field were already the ones in the window, so after ``observed_frames``
