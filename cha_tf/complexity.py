@@ -121,6 +121,14 @@ def tap_product_rows(kernel=5, levels=3):
     return [1 + level * (kernel - 1) for level in range(levels)]
 
 
+def slid_positions(frames, kernel=5):
+    """Per H level, the output positions a slide by outputs computes in a window of
+    ``frames`` (``HierarchicalEncoder.slide_window``'s spans, 2 * max(a, b); all of
+    them where the spans cover the window)."""
+    return [frames if a + b >= frames else 2 * max(a, b)
+            for a, b in slide_recompute_spans(kernel)]
+
+
 def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, horizon=25,
                   kernel=5, reuse_convolutions=False, filters=(64, 256, 320), feature_units=256,
                   decoder_units=256, slide_by="outputs"):
@@ -147,8 +155,7 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     if slide_by == "tap_products":
         positions = tap_product_rows(kernel)
     else:
-        positions = [window if a + b >= window else 2 * max(a, b)
-                     for a, b in slide_recompute_spans(kernel)]
+        positions = slid_positions(window, kernel)
     slid = encoder_macs("chm", skeleton, window, positions, **widths)
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 
@@ -176,12 +183,11 @@ def stream_macs(skeleton="h36m", observed=50, window=20, horizon=25, kernel=5,
     d = len(get_skeleton(skeleton).used_dims)
     widths = {"filters": tuple(filters), "units": feature_units}
     decoder = 2 * feature_units * decoder_units + decoder_units * d
-    long_positions = [observed if a + b >= observed else 2 * max(a, b)
-                      for a, b in slide_recompute_spans(kernel)]
-    long_slide = encoder_macs("chm", skeleton, observed, long_positions, **widths)
+    long_slide = encoder_macs("chm", skeleton, observed, slid_positions(observed, kernel),
+                              **widths)
     slid = encoder_macs("chm", skeleton, window, tap_product_rows(kernel), **widths)
-    right = kernel - 1 - (kernel - 1) // 2
-    cached = max(0, window - (3 * ((kernel - 1) // 2) + 3 * right))
+    # tap_slide.cached_heads: a head reads the window's first 3 * (kernel - 1) frames.
+    cached = max(0, window - 3 * (kernel - 1))
     heads = head_macs(skeleton, window, kernel, filters, feature_units)
     return long_slide + horizon * (slid + decoder) - cached * heads
 

@@ -156,6 +156,10 @@ class HierarchicalEncoder(keras.layers.Layer):
                 per_frame = ops.matmul(ops.transpose(ops.cast(x, kernel.dtype), (1, 0, 2)),
                                        kernel)
                 x = ops.cast(ops.sum(ops.cast(per_frame, "float32"), axis=0), kernel.dtype) + bias
+        return self.activate_feature(x)
+
+    def activate_feature(self, x):
+        """The output FC's activation (``feature_activation``) of its pre-activation ``x``."""
         if self.feature_activation == "leaky_relu":
             x = ops.leaky_relu(x, negative_slope=self.negative_slope)
         return x

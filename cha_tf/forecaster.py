@@ -11,7 +11,8 @@ SavedModel (its ``stream_step`` signature) or a LiteRT export (its
 ``stream_*.tflite``). Each push runs ``cha_tf.streaming.stream_step``, which
 keeps what the slid window did not change (the long encoder's convolution
 outputs; the short encoder's outputs or, in LiteRT files, its tap products and
-the head terms of the windows that read only observed frames, ``cha_tf.tap_slide``) and forecasts what a fresh batch-1 call on the last 50
+the head terms of the windows that read only observed frames,
+``cha_tf.tap_slide``) and forecasts what a fresh batch-1 call on the last 50
 frames would, up to float rounding.
 """
 

@@ -147,6 +147,7 @@ class TapSlider:
         self.heads = {}  # window start -> its head term [B, units] (pre-activation)
         self.head_outputs = self.output_span[0]
         self.num_heads = cached_heads(encoder, steps)
+        self.fc_kernels = self._split_fc()  # once, not in every slide
 
     @staticmethod
     def state_shapes(encoder, steps):
@@ -160,7 +161,7 @@ class TapSlider:
         heads = [(cached_heads(encoder, steps), encoder.units)]
         return shapes + [(steps - a - b, last.num_nodes * last.filters)] + heads
 
-    def _fc_kernels(self):
+    def _split_fc(self):
         """The output FC's kernel split at the head rows: ``[a_out * C, units]`` and
         ``[(T - a_out) * C, units]``, and its bias."""
         kernel, bias = self.weights[3]  # [frames, channels, units]
@@ -175,15 +176,12 @@ class TapSlider:
     def head_term(self, head):
         """The output FC's pre-activation term of a window's head outputs
         ``[B, a_out, C]``: ``FC(flat(outputs)) = act(head_term + rest term + bias)``."""
-        return self._flat_product(head, self._fc_kernels()[0])
+        return self._flat_product(head, self.fc_kernels[0])
 
     def _feature(self, head_term, rest):
         """The encoder's feature from the head term and the other output rows."""
-        _, kernel, bias = self._fc_kernels()
-        x = head_term + self._flat_product(rest, kernel) + bias
-        if self.encoder.feature_activation == "leaky_relu":
-            x = ops.leaky_relu(x, negative_slope=self.encoder.negative_slope)
-        return x
+        _, kernel, bias = self.fc_kernels
+        return self.encoder.activate_feature(head_term + self._flat_product(rest, kernel) + bias)
 
     def start(self, window):
         """Encode ``window`` ``[B, T, d]`` from scratch (its first frame is row 0)."""

@@ -115,6 +115,7 @@ def test_head_macs_are_what_a_kept_head_term_saves_a_slide():
     saved = sum((b - a) * c for a, b, c in zip(with_head, seen, per_row)) + fc_head
     assert head_macs("h36m", filters=filters, feature_units=units) == saved
     assert tap_slide.cached_heads(enc, 20) == 8
+    assert tap_slide.head_reach(enc) == 3 * (5 - 1)  # the count stream_macs uses
     # A push: less than a fresh forecast by tap products, by more than the 8 heads.
     sizes = dict(filters=filters, feature_units=units, decoder_units=6)
     fresh = forecast_macs("h36m", reuse_convolutions=True, slide_by="tap_products", **sizes)
