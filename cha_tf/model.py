@@ -200,17 +200,21 @@ class CHA(keras.Model):
         """One step of Eq. 4/5: the frame after ``window``'s last frame."""
         kwargs = {} if prepared is None else {"prepared": prepared}
         short_feature = self.short_encoder(window, training=training, **kwargs)
-        return self._decode(long_feature, short_feature, window, training)
+        return self._decode(long_feature, short_feature, self._last_frame(window), training)
 
-    def _decode(self, long_feature, short_feature, window, training=None):
+    @staticmethod
+    def _last_frame(window):
+        # The last frame by a slice and a reshape (the same values): LiteRT's
+        # XNNPACK runs those, not an indexing slice that drops the axis.
+        return ops.reshape(window[:, -1:, :], (-1, window.shape[-1]))
+
+    def _decode(self, long_feature, short_feature, last, training=None):
+        """Eq. 4/5's decoder: the frame after ``last`` ``[B, d]``, the window's last."""
         h = self.decoder_hidden(ops.concatenate([long_feature, short_feature], axis=-1))
         h = ops.leaky_relu(h, negative_slope=self.negative_slope)
         if self.decoder_dropout_layer is not None:
             h = self.decoder_dropout_layer(h, training=training)
-        # The last frame by a slice and a reshape (the same values): LiteRT's
-        # XNNPACK runs those, not an indexing slice that drops the axis.
-        last = ops.reshape(window[:, -1:, :], (-1, window.shape[-1]))
-        return last + ops.cast(self.decoder_output(h), window.dtype)
+        return last + ops.cast(self.decoder_output(h), last.dtype)
 
     def call(self, inputs, training=None):
         self._check_shape(inputs.shape)
@@ -226,11 +230,11 @@ class CHA(keras.Model):
         sliding = chm and self.reuse_convolutions and not dropping
         # The H levels' weights are prepared (cast / fused) once for all 25 steps.
         if sliding and not training:
-            return self._rollout_sliding(buffer, long_feature, self.rollout_weights())[:, c:, :]
+            return self._rollout_sliding(buffer, long_feature, self.rollout_weights())
         weights = (self.short_encoder.prepare_weights(training=bool(training) and not sliding)
                    if chm else None)
         if sliding:
-            return self._rollout_sliding(buffer, long_feature, weights, by="outputs")[:, c:, :]
+            return self._rollout_sliding(buffer, long_feature, weights, by="outputs")
 
         def step(k, buf):
             window = self._window(buf, k)
@@ -264,7 +268,8 @@ class CHA(keras.Model):
         level outputs (``HierarchicalEncoder.slide_window``); ``by="outputs"``
         forces the latter. ``weights``: in that form (``rollout_weights()``);
         ``first_window``: the first window's ``(feature, levels or slider)``
-        when the caller has them (``cha_tf.streaming.stream_step``)."""
+        when the caller has them (``cha_tf.streaming.stream_step``). Returns the
+        ``horizon`` predicted frames ``[B, horizon, d]``."""
         encoder = self.short_encoder
         taps = self.slides_by_taps and by != "outputs"
         window = self._window(buffer, 0)
@@ -275,18 +280,17 @@ class CHA(keras.Model):
             else:
                 first_window = encoder.encode_window(window, weights)
         feature, levels = first_window
-        if taps:  # the heads of the windows that read only the seed, batched
-            levels.precompute_heads(self.short_window)
-        buffer = self._write(buffer, 0, self._decode(long_feature, feature, window))
+        if taps:
+            return self._rollout_taps(self._last_frame(window), long_feature, feature, levels)
+        buffer = self._write(buffer, 0, self._decode(long_feature, feature,
+                                                     self._last_frame(window)))
 
         def step(k, state):
             buf, levels = state
             window = self._window(buf, k)
-            if taps:
-                feature = levels.slide(window[:, -1:])
-            else:
-                feature, levels = encoder.slide_window(levels, window, weights)
-            return self._write(buf, k, self._decode(long_feature, feature, window)), levels
+            feature, levels = encoder.slide_window(levels, window, weights)
+            frame = self._decode(long_feature, feature, self._last_frame(window))
+            return self._write(buf, k, frame), levels
 
         state = (buffer, levels)
         if self.rollout == "unrolled":
@@ -294,7 +298,18 @@ class CHA(keras.Model):
                 state = step(k, state)
         else:
             state = ops.fori_loop(1, self.horizon, step, state)
-        return state[0]
+        return state[0][:, self.short_window:, :]
+
+    def _rollout_taps(self, last, long_feature, feature, slider):
+        """The rollout by tap products (``TapSlider``): a step reads only the frame
+        the previous one wrote, so the frames are kept as a list (no buffer to
+        write into and slice the window from: LiteRT ops that cost time)."""
+        slider.precompute_heads(self.short_window)  # heads that read only the seed
+        frames = [self._decode(long_feature, feature, last)]
+        for _ in range(1, self.horizon):
+            feature = slider.slide(frames[-1][:, None, :])
+            frames.append(self._decode(long_feature, feature, frames[-1]))
+        return tap_slide.concat_rows([frame[:, None, :] for frame in frames])
 
     def _window(self, buffer, k):
         window = ops.slice(buffer, (0, k, 0), (ops.shape(buffer)[0], self.short_window,

@@ -101,4 +101,4 @@ def stream_step(model, frame, state):
     next_state = {"history": history}
     next_state.update({f"long_h{i}": x for i, x in enumerate(long_levels, start=1)})
     next_state.update(short)
-    return rollout[:, c:, :], {k: ops.cast(v, dtype) for k, v in next_state.items()}
+    return rollout, {k: ops.cast(v, dtype) for k, v in next_state.items()}

@@ -42,7 +42,7 @@ state carries the stable rows of the previous window and the head terms
 
 from keras import ops
 
-__all__ = ["TapSlider", "cached_heads", "fits", "head_reach"]
+__all__ = ["TapSlider", "cached_heads", "concat_rows", "fits", "head_reach", "row_groups"]
 
 
 def _spans(encoder):
@@ -64,7 +64,7 @@ def fits(encoder, steps):
     return all(a_ + b_ + k - 1 <= steps for a_, b_ in spans) and a + b < steps
 
 
-def _concat(pieces, axis=1):
+def concat_rows(pieces, axis=1):
     """``ops.concatenate(pieces, axis)`` as a tree of concatenations of at most four
     inputs: XNNPACK runs those, where one of six fell back to LiteRT's kernel and
     split the delegated graph (one partition boundary per use)."""
@@ -72,6 +72,17 @@ def _concat(pieces, axis=1):
         pieces = [ops.concatenate(pieces[i:i + 4], axis=axis) if len(pieces[i:i + 4]) > 1
                   else pieces[i] for i in range(0, len(pieces), 4)]
     return ops.concatenate(pieces, axis=axis) if len(pieces) > 1 else pieces[0]
+
+
+def row_groups(rows):
+    """How a slide splits the ``rows`` input rows of one tap product: a multiple of 4
+    in one product, then one product per row for a remainder of 1 or 2 (3 in one).
+    XNNPACK's int8 products compute 4 rows at a time, or a single row by a kernel of
+    its own that costs about a quarter of four: 5 rows in one product cost as 8, 9
+    as 12 (docs/performance.md#row-groups)."""
+    fours, rest = divmod(int(rows), 4)
+    groups = [4 * fours] if fours else []
+    return groups + ([1] * rest if rest < 3 else [rest])
 
 
 def head_reach(encoder):
@@ -98,12 +109,14 @@ class _Rows:
         self.blocks.append((first, tensor))
 
     def get(self, start, end):
-        """Rows ``[start, end)`` as a list of slices, in order."""
+        """Rows ``[start, end)`` as a list of slices, in order (a whole tensor as
+        itself: a slice of all its rows would still be an op to run)."""
         pieces, row = [], start
         while row < end:
             first, tensor = self._block(row)
             stop = min(end, first + tensor.shape[1])
-            pieces.append(tensor[:, row - first:stop - first])
+            whole = row == first and stop == first + tensor.shape[1]
+            pieces.append(tensor if whole else tensor[:, row - first:stop - first])
             row = stop
         return pieces
 
@@ -211,13 +224,14 @@ class TapSlider:
         """The current window's stable rows and the head terms of the windows after
         it, to ``resume`` the next window from (after ``precompute_heads``)."""
         t, s = self.steps, self.start_frame
-        kept = [_concat(rows.get(s + a, s + t - b)) for rows, (a, b) in zip(self.rows, self.spans)]
+        kept = [concat_rows(rows.get(s + a, s + t - b))
+                for rows, (a, b) in zip(self.rows, self.spans)]
         a, b = self.output_span
         missing = [w for w in range(s + 1, s + 1 + self.num_heads) if w not in self.heads]
         if missing:
             raise ValueError(f"no head terms of windows {missing}: call precompute_heads first")
-        heads = _concat([self.heads[w][:, None] for w in range(s + 1, s + 1 + self.num_heads)])
-        return kept + [_concat(self.outputs.get(s + a, s + t - b)), heads]
+        heads = concat_rows([self.heads[w][:, None] for w in range(s + 1, s + 1 + self.num_heads)])
+        return kept + [concat_rows(self.outputs.get(s + a, s + t - b)), heads]
 
     def precompute_heads(self, observed):
         """Head terms of the windows after the current one whose heads read only the
@@ -232,13 +246,28 @@ class TapSlider:
         head = None  # per window its head rows at the level's input, [n*B, a, C]
         for level, rows, weights, (a, _) in zip(self.encoder.levels, self.rows, self.weights,
                                                  self.spans):
-            stable = _concat([_concat(rows.get(w + a, w + a + k - 1)) for w in starts], axis=0)
+            stable = concat_rows([concat_rows(rows.get(w + a, w + a + k - 1)) for w in starts], axis=0)
             block = [stable] if head is None else [level.tap_products(head, weights), stable]
-            head = level.tap_sum(_concat(block), weights, zeros_before=self.left)
+            head = level.tap_sum(concat_rows(block), weights, zeros_before=self.left)
         units = self.encoder.units
         terms = ops.reshape(self.head_term(head), (n, -1, units))
         for i, w in enumerate(starts):
             self.heads[w] = ops.reshape(terms[i:i + 1], (-1, units))
+
+    @staticmethod
+    def _grouped_products(level, pieces, weights):
+        """The tap products of the rows of ``pieces`` (tensors ``[B, n_i, C]`` in row
+        order), one product per ``row_groups`` group: ``(products by row, rows)``."""
+        inputs, products, rows = _Rows(), _Rows(), 0
+        for piece in pieces:
+            inputs.add(rows, piece)
+            rows += piece.shape[1]
+        start = 0
+        for size in row_groups(rows):
+            group = concat_rows(inputs.get(start, start + size))
+            products.add(start, level.tap_products(group, weights))
+            start += size
+        return products, rows
 
     def slide(self, frame):
         """Slide the window one frame on, ``frame`` ``[B, 1, d]`` its new last frame;
@@ -249,18 +278,17 @@ class TapSlider:
         head, tail = None, frame  # the new rows of H1: none at the head, the new frame
         for level, rows, weights, (a, b) in zip(self.encoder.levels, self.rows, self.weights,
                                                  self.spans):
-            new = tail if head is None or known is not None else _concat([head, tail])
-            products = level.tap_products(new, weights)  # one product for both ends
-            head_products, tail_products = products[:, :-b - 1], products[:, -b - 1:]
-            rows.add(s + t - b - 1, tail_products[:, :1])
+            new = [tail] if head is None or known is not None else [head, tail]
+            products, n = self._grouped_products(level, new, weights)
+            rows.add(s + t - b - 1, products.get(n - b - 1, n - b)[0])
             # Outputs [0, a + left) read rows [-left, a + k - 1); [t - b - 1 - right, t)
             # read rows [t - b - k, t + right). Rows outside the window are zeros.
             if known is None:
-                head_rows = ([head_products] if a else []) + rows.get(s + a, s + a + k - 1)
-                head = level.tap_sum(_concat(head_rows), weights, zeros_before=self.left)
-            tail_rows = rows.get(s + t - b - k, s + t - b - 1) + [tail_products]
-            tail = level.tap_sum(_concat(tail_rows), weights, zeros_after=self.right)
+                head_rows = products.get(0, n - b - 1) + rows.get(s + a, s + a + k - 1)
+                head = level.tap_sum(concat_rows(head_rows), weights, zeros_before=self.left)
+            tail_rows = rows.get(s + t - b - k, s + t - b - 1) + products.get(n - b - 1, n)
+            tail = level.tap_sum(concat_rows(tail_rows), weights, zeros_after=self.right)
         a, b = self.output_span
         self.outputs.add(s + t - b - 1, tail[:, :1])
-        rest = _concat(self.outputs.get(s + a, s + t - b - 1) + [tail])
+        rest = concat_rows(self.outputs.get(s + a, s + t - b - 1) + [tail])
         return self._feature(self.head_term(head) if known is None else known, rest)

@@ -49,7 +49,7 @@ def test_forecast_macs_match_the_keras_kernels(sizes):
 
 def _counting_encoder(filters=(4, 8, 8), units=4):
     """A small H3.6M CHM encoder whose levels record the rows each tap_products call
-    receives (in the returned list)."""
+    receives (in the returned list, as ``(level index, rows)``)."""
     from cha_tf.encoder import HierarchicalEncoder
     from cha_tf.skeleton import H36M, build_hierarchy
     h = build_hierarchy(H36M)
@@ -57,15 +57,20 @@ def _counting_encoder(filters=(4, 8, 8), units=4):
                               units=units)
     enc(np.zeros((1, 20, 54), "float32"))
     seen = []
-    for level in enc.levels:
+    for i, level in enumerate(enc.levels):
         original = level.tap_products
-        level.tap_products = (lambda rows, w, original=original:
-                              seen.append(rows.shape[1]) or original(rows, w))
+        level.tap_products = (lambda rows, w, original=original, i=i:
+                              seen.append((i, rows.shape[1])) or original(rows, w))
     return enc, seen
 
 
+def _rows_per_level(seen):
+    return [sum(rows for i, rows in seen if i == level) for level in range(3)]
+
+
 def test_tap_product_rows_are_those_the_slider_computes():
-    """1, 5, 9 rows at H1/H2/H3: the rows TapSlider.slide passes to tap_products."""
+    """1, 5, 9 rows at H1/H2/H3: the rows TapSlider.slide passes to tap_products,
+    in the products ``row_groups`` splits them into (1; 4 + 1; 8 + 1)."""
     from cha_tf.complexity import tap_product_rows
     from cha_tf import tap_slide
     assert tap_product_rows(5) == [1, 5, 9] and tap_product_rows(3, levels=2) == [1, 3]
@@ -74,7 +79,16 @@ def test_tap_product_rows_are_those_the_slider_computes():
     slider.start(np.zeros((1, 20, 54), "float32"))
     seen.clear()
     slider.slide(np.zeros((1, 1, 54), "float32"))
-    assert seen == tap_product_rows(5)
+    assert _rows_per_level(seen) == tap_product_rows(5)
+    assert [rows for _, rows in seen] == [1, 4, 1, 8, 1]
+
+
+@pytest.mark.parametrize("rows,groups", [(1, [1]), (2, [1, 1]), (3, [3]), (4, [4]),
+                                         (5, [4, 1]), (6, [4, 1, 1]), (7, [4, 3]),
+                                         (9, [8, 1]), (32, [32])])
+def test_row_groups_keep_every_row_once_in_groups_of_four_or_single_rows(rows, groups):
+    from cha_tf.tap_slide import row_groups
+    assert row_groups(rows) == groups and sum(groups) == rows
 
 
 def test_report_holds_the_weight_reads():
@@ -104,11 +118,12 @@ def test_head_macs_are_what_a_kept_head_term_saves_a_slide():
     slider.precompute_heads(20)
     seen.clear()
     slider.slide(np.zeros((1, 1, 54), "float32"))  # window 1: its head term is kept
-    with_head = list(seen)
+    with_head = _rows_per_level(seen)
     for _ in range(8):
         slider.slide(np.zeros((1, 1, 54), "float32"))
     seen.clear()
     slider.slide(np.zeros((1, 1, 54), "float32"))  # window 10: no kept head
+    seen = _rows_per_level(seen)
     assert with_head == [1, 3, 5] and seen == [1, 5, 9]
     per_row = [_count(level.kernels) for level in enc.levels]
     fc_head = 6 * enc.h3.num_nodes * enc.h3.filters * units

@@ -168,3 +168,19 @@ def test_stream_by_tap_products_matches_fresh_forecasts():
         if t in (49, 57):
             want = np.asarray(model(frames[None, t - 49:t + 1], training=False))
             np.testing.assert_allclose(np.asarray(prediction), want, rtol=1e-5, atol=1e-5)
+
+
+def test_kept_rows_come_back_whole_without_a_slice():
+    """A block asked for whole is returned as itself (a slice of all its rows would be
+    one more LiteRT op per use); parts are slices, in row order."""
+    import tensorflow as tf
+    rows = tap_slide._Rows()
+    a, b = tf.zeros((1, 1, 3)), tf.ones((1, 2, 3))
+    rows.add(4, a)
+    rows.add(5, b)
+    got = rows.get(4, 7)
+    assert got[0] is a and got[1] is b
+    part = rows.get(5, 6)
+    assert len(part) == 1 and part[0] is not b and tuple(part[0].shape) == (1, 1, 3)
+    with pytest.raises(ValueError, match="row 7 is not kept"):
+        rows.get(6, 8)
