@@ -141,7 +141,8 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     ``HierarchicalEncoder.slide_window`` recomputes: 2 * max(a, b) per level;
     with ``slide_by="tap_products"`` as well (``CHA.slide_by``, the LiteRT
     graph's) only the tap products of ``tap_product_rows`` rows per level
-    (each row's products with the K taps cost what one output position does).
+    (each row's products with the K taps cost what one output position does),
+    less the taps of the last row no output reads (``last_row_macs``).
     ``filters``, ``feature_units``, ``decoder_units``: the model's widths (``CHA``'s
     arguments; the paper's by default).
     """
@@ -157,6 +158,8 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     else:
         positions = slid_positions(window, kernel)
     slid = encoder_macs("chm", skeleton, window, positions, **widths)
+    if slide_by == "tap_products":
+        slid -= last_row_macs(skeleton, window, kernel, filters, feature_units)
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 
 
@@ -174,6 +177,32 @@ def head_macs(skeleton="h36m", window=20, kernel=5, filters=(64, 256, 320), feat
     return products + outputs * channels * feature_units
 
 
+def row_groups(rows):
+    """How a slide splits the ``rows`` input rows of one tap product: a multiple of 4
+    in one product, then one product per row for a remainder of 1 or 2 (3 in one).
+    XNNPACK's int8 products compute 4 rows at a time, or a single row by a kernel of
+    its own that costs about a quarter of four: 5 rows in one product cost as 8, 9
+    as 12 (docs/performance.md#row-groups)."""
+    fours, rest = divmod(int(rows), 4)
+    groups = [4 * fours] if fours else []
+    return groups + ([1] * rest if rest < 3 else [rest])
+
+
+def last_row_macs(skeleton="h36m", window=20, kernel=5, filters=(64, 256, 320),
+                  feature_units=256):
+    """Multiply-adds a slide by tap products skips at the window's last row: above
+    H1 (where that row is not the one the slide keeps) and where ``row_groups``
+    gives it a product of its own, its products with the first ``left`` taps, which
+    no output reads (``TapSlider.last_row_weights``): H3's with kernel 5, its heads
+    kept or batched (a tail of 1, 3, 5 rows)."""
+    left = (kernel - 1) // 2
+    right = kernel - 1 - left
+    layers = chm_layers(skeleton, frames=window, filters=filters, units=feature_units,
+                        kernel=kernel)
+    return sum(l["params"] // kernel * left for i, l in enumerate(layers[:3])
+               if i and row_groups(1 + i * right)[-1] == 1)
+
+
 def stream_macs(skeleton="h36m", observed=50, window=20, horizon=25, kernel=5,
                 filters=(64, 256, 320), feature_units=256, decoder_units=256):
     """Multiply-adds of one push of a LiteRT stream (``cha_tf.streaming.stream_step``
@@ -185,7 +214,8 @@ def stream_macs(skeleton="h36m", observed=50, window=20, horizon=25, kernel=5,
     decoder = 2 * feature_units * decoder_units + decoder_units * d
     long_slide = encoder_macs("chm", skeleton, observed, slid_positions(observed, kernel),
                               **widths)
-    slid = encoder_macs("chm", skeleton, window, tap_product_rows(kernel), **widths)
+    slid = (encoder_macs("chm", skeleton, window, tap_product_rows(kernel), **widths)
+            - last_row_macs(skeleton, window, kernel, filters, feature_units))
     # tap_slide.cached_heads: a head reads the window's first 3 * (kernel - 1) frames.
     cached = max(0, window - 3 * (kernel - 1))
     heads = head_macs(skeleton, window, kernel, filters, feature_units)

@@ -75,20 +75,28 @@ def _conv_im2col(inputs, kernel):
     return outputs, grad
 
 
-def select_taps(rows, kernel_size, zeros_before=0, zeros_after=0):
+def select_taps(rows, kernel_size, zeros_before=0, zeros_after=0, last_taps=None):
     """The 0/1 matrix ``[T, rows * K]`` of ``HierarchicalConv1D.tap_sum``: output t
     takes tap j of row ``t + j - zeros_before`` (row r's tap j in column ``r * K + j``);
-    the zero rows around the block select nothing."""
-    steps = rows + zeros_before + zeros_after - (kernel_size - 1)
+    the zero rows around the block select nothing. ``last_taps``: the last row holds
+    only its last ``last_taps`` taps (``(rows - 1) * K + last_taps`` columns)."""
+    k = kernel_size
+    steps = rows + zeros_before + zeros_after - (k - 1)
     if steps < 1:
         raise ValueError(f"{rows} rows and {zeros_before} + {zeros_after} zero rows give no "
-                         f"output of a kernel of {kernel_size}")
-    select = np.zeros((steps, rows * kernel_size), np.float32)
+                         f"output of a kernel of {k}")
+    missing = 0 if last_taps is None else k - int(last_taps)
+    if not 0 <= missing < k:
+        raise ValueError(f"last_taps must be 1 to {k} for a kernel of {k}, got {last_taps}")
+    select = np.zeros((steps, rows * k - missing), np.float32)
     for t in range(steps):
-        for j in range(kernel_size):
+        for j in range(k):
             r = t + j - zeros_before
+            if r == rows - 1 and j < missing:
+                raise ValueError(f"output {t} reads tap {j} of the last row, which holds "
+                                 f"only taps {missing} to {k - 1}")
             if 0 <= r < rows:
-                select[t, r * kernel_size + j] = 1.0
+                select[t, r * k + j - (missing if r == rows - 1 else 0)] = 1.0
     return select
 
 
@@ -378,12 +386,27 @@ class HierarchicalConv1D(keras.layers.Layer):
         dense, _ = self._prepare_dense(dtype)  # [K, C_in, N*F]
         return ops.reshape(ops.transpose(dense, (1, 0, 2)), (-1, k * n * f)), bias
 
+    def last_taps_weights(self, prepared, taps):
+        """``prepare_tap_weights()`` with only the last ``taps`` taps: ``tap_products``
+        then computes those (a window's last row: the outputs read its taps
+        ``[left, K)`` only, the others fall past the window's end)."""
+        kernels, bias = prepared
+        first = (self.kernel_size - int(taps)) * self.filters  # per node, tap-major
+        if isinstance(kernels, tuple):
+            return tuple(kernel[:, first:] for kernel in kernels), bias
+        if self._tap_batched():
+            return kernels[:, :, first:], bias
+        return kernels[:, first * self.num_nodes:], bias
+
     def tap_products(self, rows, prepared):
         """``rows`` ``[B, R, C_in]`` -> ``[B, R, K*N*F]``: each row's product with every
         tap of every node, tap-major (tap j's in columns ``[j*N*F, (j+1)*N*F)``), no bias.
-        ``prepared``: ``prepare_tap_weights()``."""
+        ``prepared``: ``prepare_tap_weights()``, or ``last_taps_weights()`` for fewer
+        taps (K is then their count)."""
         kernels, _ = prepared
-        k, f, n = self.kernel_size, self.filters, self.num_nodes
+        f, n = self.filters, self.num_nodes
+        columns = (kernels[0] if isinstance(kernels, tuple) else kernels).shape[-1]
+        k = columns // f if self._split_cuts is not None else columns // (n * f)
         r, c = rows.shape[1], rows.shape[2]
         flat = ops.reshape(ops.cast(rows, self.compute_dtype), (-1, c))
         if self._split_cuts is None:
@@ -410,20 +433,25 @@ class HierarchicalConv1D(keras.layers.Layer):
         products = ops.concatenate(products, axis=-1) if n > 1 else products[0]
         return ops.reshape(products, (-1, r, k * n * f))
 
-    def tap_sum(self, block, prepared, zeros_before=0, zeros_after=0):
+    def tap_sum(self, block, prepared, zeros_before=0, zeros_after=0, last_taps=None):
         """Activations ``[B, R + zeros_before + zeros_after - K + 1, N*F]`` of the 'valid'
         outputs over ``block``, the ``tap_products`` of ``R`` consecutive input rows,
         with that many zero rows before and after it (the 'same' padding): output t
         sums tap j of row ``t + j``. One product with a constant 0/1 matrix that
         picks those taps (``select_taps``) in place of K slices and K - 1 adds: a
         quarter fewer ops in the LiteRT rollout (XNNPACK hands each op to its
-        threads, which costs more than the small op itself)."""
+        threads, which costs more than the small op itself). With ``last_taps``
+        the last row holds only its last ``last_taps`` taps (``last_taps_weights``)
+        and ``block`` is the rows' taps stacked, ``[B, (R - 1) * K + last_taps, N*F]``."""
         _, bias = prepared
         k = self.kernel_size
         channels = self.num_nodes * self.filters
-        rows = block.shape[1]
-        select = select_taps(rows, k, zeros_before, zeros_after)
-        taps = ops.reshape(block, (-1, rows * k, channels))  # row r's tap j at r * K + j
+        if last_taps is None:
+            rows = block.shape[1]
+            taps = ops.reshape(block, (-1, rows * k, channels))  # row r's tap j at r * K + j
+        else:
+            rows, taps = (block.shape[1] - last_taps) // k + 1, block
+        select = select_taps(rows, k, zeros_before, zeros_after, last_taps)
         total = ops.matmul(ops.cast(select[None], block.dtype), taps)
         return self._activation(total + bias)
 

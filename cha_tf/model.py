@@ -303,13 +303,19 @@ class CHA(keras.Model):
     def _rollout_taps(self, last, long_feature, feature, slider):
         """The rollout by tap products (``TapSlider``): a step reads only the frame
         the previous one wrote, so the frames are kept as a list (no buffer to
-        write into and slice the window from: LiteRT ops that cost time)."""
-        slider.precompute_heads(self.short_window)  # heads that read only the seed
+        write into and slice the window from: LiteRT ops that cost time). The heads
+        of the windows ahead are computed in batches (``precompute_heads``): those
+        that read only the seed first, then, whenever a window's head is not known,
+        every head the frames so far give (windows 9-16 and 17-24 of 25)."""
         frames = [self._decode(long_feature, feature, last)]
-        for _ in range(1, self.horizon):
-            feature = slider.slide(frames[-1][:, None, :])
+        for k in range(1, self.horizon):
+            if k not in slider.heads:
+                slider.precompute_heads(slider.start_frame + self.short_window,
+                                        last=self.horizon - 1)
+            feature = slider.slide(ops.reshape(frames[-1], (-1, 1, self.num_dims)))
             frames.append(self._decode(long_feature, feature, frames[-1]))
-        return tap_slide.concat_rows([frame[:, None, :] for frame in frames])
+        # Reshapes, not [:, None] (a LiteRT slice op each).
+        return tap_slide.concat_rows([ops.reshape(f, (-1, 1, self.num_dims)) for f in frames])
 
     def _window(self, buffer, k):
         window = ops.slice(buffer, (0, k, 0), (ops.shape(buffer)[0], self.short_window,

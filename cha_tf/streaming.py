@@ -77,8 +77,8 @@ def stream_step(model, frame, state):
     the forecast following the new seed (the last ``observed_frames`` frames)."""
     _check_streamable(model)
     dtype = "float32"
-    history = ops.concatenate([state["history"][:, 1:], ops.cast(frame, dtype)[:, None, :]],
-                              axis=1)
+    frame = ops.reshape(ops.cast(frame, dtype), (-1, 1, frame.shape[-1]))
+    history = ops.concatenate([state["history"][:, 1:], frame], axis=1)
     long_levels = tuple(state[f"long_h{i}"] for i in (1, 2, 3))
     long_feature, long_levels = model.long_encoder.slide_window(
         long_levels, history, model.long_encoder.prepare_weights())

@@ -42,6 +42,8 @@ state carries the stable rows of the previous window and the head terms
 
 from keras import ops
 
+from cha_tf.complexity import row_groups
+
 __all__ = ["TapSlider", "cached_heads", "concat_rows", "fits", "head_reach", "row_groups"]
 
 
@@ -67,22 +69,16 @@ def fits(encoder, steps):
 def concat_rows(pieces, axis=1):
     """``ops.concatenate(pieces, axis)`` as a tree of concatenations of at most four
     inputs: XNNPACK runs those, where one of six fell back to LiteRT's kernel and
-    split the delegated graph (one partition boundary per use)."""
-    while len(pieces) > 4:
+    split the delegated graph (one partition boundary per use). Only as many of the
+    leading pieces (the kept rows, one row each) are joined first as the final
+    concatenation needs: every other piece is copied once."""
+    pieces = list(pieces)
+    while len(pieces) > 7:  # many pieces: a balanced tree (each copied log4 times)
         pieces = [ops.concatenate(pieces[i:i + 4], axis=axis) if len(pieces[i:i + 4]) > 1
                   else pieces[i] for i in range(0, len(pieces), 4)]
+    if len(pieces) > 4:  # 5-7: join the first few, so that 4 remain
+        pieces = [ops.concatenate(pieces[:len(pieces) - 3], axis=axis)] + pieces[-3:]
     return ops.concatenate(pieces, axis=axis) if len(pieces) > 1 else pieces[0]
-
-
-def row_groups(rows):
-    """How a slide splits the ``rows`` input rows of one tap product: a multiple of 4
-    in one product, then one product per row for a remainder of 1 or 2 (3 in one).
-    XNNPACK's int8 products compute 4 rows at a time, or a single row by a kernel of
-    its own that costs about a quarter of four: 5 rows in one product cost as 8, 9
-    as 12 (docs/performance.md#row-groups)."""
-    fours, rest = divmod(int(rows), 4)
-    groups = [4 * fours] if fours else []
-    return groups + ([1] * rest if rest < 3 else [rest])
 
 
 def head_reach(encoder):
@@ -161,6 +157,12 @@ class TapSlider:
         self.head_outputs = self.output_span[0]
         self.num_heads = cached_heads(encoder, steps)
         self.fc_kernels = self._split_fc()  # once, not in every slide
+        # A window's last row is read by taps [left, K) only: where it is not the row
+        # a slide keeps (b > 0), its products skip the other taps.
+        self.last_taps = k - self.left
+        self.last_row_weights = [level.last_taps_weights(w, self.last_taps) if b else None
+                                 for level, w, (_, b) in zip(encoder.levels, weights,
+                                                             self.spans)]
 
     @staticmethod
     def state_shapes(encoder, steps):
@@ -194,7 +196,8 @@ class TapSlider:
     def _feature(self, head_term, rest):
         """The encoder's feature from the head term and the other output rows."""
         _, kernel, bias = self.fc_kernels
-        return self.encoder.activate_feature(head_term + self._flat_product(rest, kernel) + bias)
+        # The bias beside the product: LiteRT fuses the two into one FC op.
+        return self.encoder.activate_feature(head_term + (self._flat_product(rest, kernel) + bias))
 
     def start(self, window):
         """Encode ``window`` ``[B, T, d]`` from scratch (its first frame is row 0)."""
@@ -230,16 +233,20 @@ class TapSlider:
         missing = [w for w in range(s + 1, s + 1 + self.num_heads) if w not in self.heads]
         if missing:
             raise ValueError(f"no head terms of windows {missing}: call precompute_heads first")
-        heads = concat_rows([self.heads[w][:, None] for w in range(s + 1, s + 1 + self.num_heads)])
+        units = self.encoder.units
+        heads = concat_rows([ops.reshape(self.heads[w], (-1, 1, units))
+                             for w in range(s + 1, s + 1 + self.num_heads)])
         return kept + [concat_rows(self.outputs.get(s + a, s + t - b)), heads]
 
-    def precompute_heads(self, observed):
-        """Head terms of the windows after the current one whose heads read only the
-        frames before absolute frame ``observed`` (and are not known yet): one
-        batched product per level, the windows stacked on the batch axis."""
+    def precompute_heads(self, observed, last=None):
+        """Head terms of the windows after the current one (up to window ``last``)
+        whose heads read only the frames before absolute frame ``observed`` (and are
+        not known yet): one batched product per level, the windows stacked on the
+        batch axis. The stable rows of the current window reach the heads of the
+        next ``cached_heads`` windows: ``observed`` = current start + ``steps``."""
         reach = head_reach(self.encoder)
-        starts = [w for w in range(self.start_frame + 1, observed - reach + 1)
-                  if w not in self.heads]
+        end = observed - reach + 1 if last is None else min(observed - reach, last) + 1
+        starts = [w for w in range(self.start_frame + 1, end) if w not in self.heads]
         if not starts:
             return
         k, n = self.encoder.kernel_size, len(starts)
@@ -254,20 +261,24 @@ class TapSlider:
         for i, w in enumerate(starts):
             self.heads[w] = ops.reshape(terms[i:i + 1], (-1, units))
 
-    @staticmethod
-    def _grouped_products(level, pieces, weights):
+    def _grouped_products(self, level, pieces, weights, last_weights=None):
         """The tap products of the rows of ``pieces`` (tensors ``[B, n_i, C]`` in row
-        order), one product per ``row_groups`` group: ``(products by row, rows)``."""
+        order), one product per ``row_groups`` group; a last group of one row takes
+        ``last_weights`` (its last taps only) where given: ``(products by row, rows,
+        the last row's tap count or None)``."""
         inputs, products, rows = _Rows(), _Rows(), 0
         for piece in pieces:
             inputs.add(rows, piece)
             rows += piece.shape[1]
+        groups = row_groups(rows)
+        last_taps = self.last_taps if last_weights is not None and groups[-1] == 1 else None
         start = 0
-        for size in row_groups(rows):
+        for i, size in enumerate(groups):
             group = concat_rows(inputs.get(start, start + size))
-            products.add(start, level.tap_products(group, weights))
+            short = last_taps is not None and i == len(groups) - 1
+            products.add(start, level.tap_products(group, last_weights if short else weights))
             start += size
-        return products, rows
+        return products, rows, last_taps
 
     def slide(self, frame):
         """Slide the window one frame on, ``frame`` ``[B, 1, d]`` its new last frame;
@@ -276,10 +287,11 @@ class TapSlider:
         s, t, k = self.start_frame, self.steps, self.encoder.kernel_size
         known = self.heads.get(s)
         head, tail = None, frame  # the new rows of H1: none at the head, the new frame
-        for level, rows, weights, (a, b) in zip(self.encoder.levels, self.rows, self.weights,
-                                                 self.spans):
+        for level, rows, weights, last_weights, (a, b) in zip(
+                self.encoder.levels, self.rows, self.weights, self.last_row_weights,
+                self.spans):
             new = [tail] if head is None or known is not None else [head, tail]
-            products, n = self._grouped_products(level, new, weights)
+            products, n, last_taps = self._grouped_products(level, new, weights, last_weights)
             rows.add(s + t - b - 1, products.get(n - b - 1, n - b)[0])
             # Outputs [0, a + left) read rows [-left, a + k - 1); [t - b - 1 - right, t)
             # read rows [t - b - k, t + right). Rows outside the window are zeros.
@@ -287,7 +299,14 @@ class TapSlider:
                 head_rows = products.get(0, n - b - 1) + rows.get(s + a, s + a + k - 1)
                 head = level.tap_sum(concat_rows(head_rows), weights, zeros_before=self.left)
             tail_rows = rows.get(s + t - b - k, s + t - b - 1) + products.get(n - b - 1, n)
-            tail = level.tap_sum(concat_rows(tail_rows), weights, zeros_after=self.right)
+            if last_taps is None:
+                tail = level.tap_sum(concat_rows(tail_rows), weights, zeros_after=self.right)
+            else:
+                channels = level.num_nodes * level.filters
+                block = concat_rows([ops.reshape(p, (-1, p.shape[1] * p.shape[2] // channels,
+                                                     channels)) for p in tail_rows])
+                tail = level.tap_sum(block, weights, zeros_after=self.right,
+                                     last_taps=last_taps)
         a, b = self.output_span
         self.outputs.add(s + t - b - 1, tail[:, :1])
         rest = concat_rows(self.outputs.get(s + a, s + t - b - 1) + [tail])

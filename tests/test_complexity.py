@@ -43,8 +43,11 @@ def test_forecast_macs_match_the_keras_kernels(sizes):
     taps = forecast_macs("h36m", reuse_convolutions=True, slide_by="tap_products", **sizes)
     # Each slide computes 1, 5, 9 rows' tap products where slide_window computes
     # 6, 10, 14 positions: 5 fewer per level, each costing the level's kernels.
-    per_position = sum(_count(level.kernels) for level in model.short_encoder.levels)
-    assert reused - taps == (model.horizon - 1) * 5 * per_position
+    levels = model.short_encoder.levels
+    per_position = sum(_count(level.kernels) for level in levels)
+    # ... and H3's last row skips the 2 of 5 taps no output reads.
+    last_row = _count(levels[2].kernels) * 2 // 5
+    assert reused - taps == (model.horizon - 1) * (5 * per_position + last_row)
 
 
 def _counting_encoder(filters=(4, 8, 8), units=4):
@@ -57,15 +60,19 @@ def _counting_encoder(filters=(4, 8, 8), units=4):
                               units=units)
     enc(np.zeros((1, 20, 54), "float32"))
     seen = []
+    def macs(rows, prepared):
+        kernels = prepared[0] if isinstance(prepared[0], tuple) else (prepared[0],)
+        return rows * sum(_count([k]) for k in kernels)
+
     for i, level in enumerate(enc.levels):
         original = level.tap_products
-        level.tap_products = (lambda rows, w, original=original, i=i:
-                              seen.append((i, rows.shape[1])) or original(rows, w))
+        level.tap_products = (lambda rows, w, original=original, i=i: seen.append(
+            (i, rows.shape[1], macs(rows.shape[1], w))) or original(rows, w))
     return enc, seen
 
 
 def _rows_per_level(seen):
-    return [sum(rows for i, rows in seen if i == level) for level in range(3)]
+    return [sum(rows for i, rows, _ in seen if i == level) for level in range(3)]
 
 
 def test_tap_product_rows_are_those_the_slider_computes():
@@ -80,7 +87,7 @@ def test_tap_product_rows_are_those_the_slider_computes():
     seen.clear()
     slider.slide(np.zeros((1, 1, 54), "float32"))
     assert _rows_per_level(seen) == tap_product_rows(5)
-    assert [rows for _, rows in seen] == [1, 4, 1, 8, 1]
+    assert [rows for _, rows, _ in seen] == [1, 4, 1, 8, 1]
 
 
 @pytest.mark.parametrize("rows,groups", [(1, [1]), (2, [1, 1]), (3, [3]), (4, [4]),
@@ -135,3 +142,24 @@ def test_head_macs_are_what_a_kept_head_term_saves_a_slide():
     sizes = dict(filters=filters, feature_units=units, decoder_units=6)
     fresh = forecast_macs("h36m", reuse_convolutions=True, slide_by="tap_products", **sizes)
     assert stream_macs("h36m", **sizes) < fresh - 8 * saved
+
+
+def test_last_row_macs_are_the_taps_a_slide_skips():
+    """A slide's tap products (H1 1 row; H2 3; H3 4 + 1, its head kept): H3's last
+    row takes 3 of 5 taps; what that skips is last_row_macs."""
+    from cha_tf import tap_slide
+    from cha_tf.complexity import last_row_macs
+    filters, units = (4, 8, 8), 6
+    enc, seen = _counting_encoder(filters, units)
+    slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
+    slider.start(np.zeros((1, 20, 54), "float32"))
+    slider.precompute_heads(20)
+    seen.clear()
+    slider.slide(np.zeros((1, 1, 54), "float32"))
+    full = [_count([k]) for level in enc.levels
+            for k in [np.asarray(level.prepare_tap_weights()[0])]]  # batched: no zeros
+    assert [(i, rows) for i, rows, _ in seen] == [(0, 1), (1, 3), (2, 4), (2, 1)]
+    skipped = sum(rows * full[i] - m for i, rows, m in seen)
+    # H2's 3 rows are one product of all taps (no single last row): only H3 skips.
+    assert skipped == _count(enc.levels[2].kernels) * 2 // 5 > 0
+    assert last_row_macs("h36m", filters=filters, feature_units=units) == skipped

@@ -86,6 +86,34 @@ def test_tap_sum_picks_tap_j_of_row_t_plus_j_with_virtual_zero_rows(before, afte
         select_taps(2, k, 0, 1)
 
 
+@pytest.mark.parametrize("level_name", ["h1", "h2", "h3"])
+def test_a_last_row_with_only_its_last_taps_sums_the_same(level_name):
+    """The window's last row read by taps [left, K) only: its products by
+    last_taps_weights are the last columns of the full products, and tap_sum over
+    the stacked taps equals the full block's sum; a selection that needs a dropped
+    tap is refused."""
+    from cha_tf.layers import select_taps
+    enc, rng, _ = _randomized_encoder(H36M, 10)
+    level = getattr(enc, level_name)
+    weights = level.prepare_tap_weights()
+    k, channels = level.kernel_size, level.num_nodes * level.filters
+    width = 1 + max(max(g) for g in level.groups)
+    inputs = rng.normal(size=(1, 6, width)).astype("float32")
+    full = np.asarray(level.tap_products(inputs, weights))  # [1, 6, K * C]
+    short = np.asarray(level.tap_products(inputs[:, -1:],
+                                          level.last_taps_weights(weights, k - 2)))
+    np.testing.assert_allclose(short[:, 0], full[:, -1, 2 * channels:], rtol=1e-5, atol=1e-5)
+    stacked = np.concatenate([full[:, :-1].reshape(1, -1, channels),
+                              short.reshape(1, -1, channels)], axis=1)
+    want = np.asarray(level.tap_sum(full, weights, zeros_after=2))
+    got = np.asarray(level.tap_sum(stacked, weights, zeros_after=2, last_taps=k - 2))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="reads tap 1 of the last row"):
+        select_taps(6, k, 0, 3, last_taps=k - 2)
+    with pytest.raises(ValueError, match="last_taps must be 1 to 5"):
+        select_taps(6, k, 0, 2, last_taps=0)
+
+
 @pytest.mark.parametrize("kernel_size", [5, 3])
 def test_precomputed_heads_are_those_of_the_slid_windows(kernel_size):
     """precompute_heads batches the heads of the windows that read only observed
@@ -184,3 +212,19 @@ def test_kept_rows_come_back_whole_without_a_slice():
     assert len(part) == 1 and part[0] is not b and tuple(part[0].shape) == (1, 1, 3)
     with pytest.raises(ValueError, match="row 7 is not kept"):
         rows.get(6, 8)
+
+
+@pytest.mark.parametrize("count", [1, 2, 4, 5, 6, 7, 8, 13, 25])
+def test_concat_rows_joins_at_most_four_at_a_time_in_order(count, monkeypatch):
+    """XNNPACK takes concatenations of at most four inputs; 5-7 pieces take two
+    concatenations, the second copying each of the last three pieces once."""
+    from keras import ops
+    pieces = [np.full((1, 1, 3), i, "float32") for i in range(count)]
+    arities, original = [], ops.concatenate
+    monkeypatch.setattr(ops, "concatenate",
+                        lambda xs, axis: arities.append(len(xs)) or original(xs, axis=axis))
+    got = np.asarray(tap_slide.concat_rows(pieces))
+    np.testing.assert_array_equal(got, np.concatenate(pieces, axis=1))
+    assert all(2 <= a <= 4 for a in arities)
+    if 5 <= count <= 7:
+        assert arities == [count - 3, 4]
