@@ -26,13 +26,14 @@ rows. It needs ``A + B + K - 1 <= T`` (13 <= 20 for the paper's model).
 
 The *head* of a window, its first ``a_out`` outputs (6) and the chain of head
 rows below them, depends only on the window's first ``a_out + levels * right``
-frames (12). Those are observed frames for windows 0 to ``T - 12`` of a
-rollout (0 to 8 in the paper's model), so ``precompute_heads`` computes the
-heads of windows 1 to 8 in one batched product per level, and the output FC, being
+frames (12), which are known ``T - 12`` windows ahead (8 in the paper's model):
+``precompute_heads`` computes the heads of the next 8 windows in one batched
+product per level (a rollout: windows 1-8, 9-16, 17-24), and the output FC, being
 linear, splits into the head's term (``head_term``, pre-activation) and the
-other rows': a stream keeps the terms of the next push's first 8 windows in
-its state (the heads of 8 of 25 windows then cost nothing: 14 M of 34 M
-multiply-adds a step).
+other rows'. A slide then computes only its tail rows (1, 3, 5 at H1, H2, H3), in
+``row_groups``, H3's last row with the 3 taps its outputs read; a stream keeps
+the head terms of the next push's first 8 windows in its state (14 M of a
+slide's 34 M multiply-adds are the head's).
 
 The unrolled rollout holds each step's tensors in Python lists, so this form
 serves ``rollout="unrolled"`` graphs (``CHA._rollout_sliding``); a streaming
