@@ -254,7 +254,8 @@ class TapSlider:
         head = None  # per window its head rows at the level's input, [n*B, a, C]
         for level, rows, weights, (a, _) in zip(self.encoder.levels, self.rows, self.weights,
                                                  self.spans):
-            stable = concat_rows([concat_rows(rows.get(w + a, w + a + k - 1)) for w in starts], axis=0)
+            stable = concat_rows([concat_rows(rows.get(w + a, w + a + k - 1)) for w in starts],
+                                 axis=0)
             block = [stable] if head is None else [level.tap_products(head, weights), stable]
             head = level.tap_sum(concat_rows(block), weights, zeros_before=self.left)
         units = self.encoder.units
