@@ -71,6 +71,19 @@ def _counting_encoder(filters=(4, 8, 8), units=4):
     return enc, seen
 
 
+def _slid_once(filters, units):
+    """The counting encoder's slider after its first window, the heads of windows
+    1-8 and one slide (to window 1; ``seen`` holds that slide's products only)."""
+    from cha_tf import tap_slide
+    enc, seen = _counting_encoder(filters, units)
+    slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
+    slider.start(np.zeros((1, 20, 54), "float32"))
+    slider.precompute_heads(20)
+    seen.clear()
+    slider.slide(np.zeros((1, 1, 54), "float32"))
+    return enc, seen, slider
+
+
 def _rows_per_level(seen):
     return [sum(rows for i, rows, _ in seen if i == level) for level in range(3)]
 
@@ -119,12 +132,7 @@ def test_head_macs_are_what_a_kept_head_term_saves_a_slide():
     from cha_tf import tap_slide
     from cha_tf.complexity import forecast_macs, head_macs, stream_macs
     filters, units = (4, 8, 8), 6
-    enc, seen = _counting_encoder(filters, units)
-    slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
-    slider.start(np.zeros((1, 20, 54), "float32"))
-    slider.precompute_heads(20)
-    seen.clear()
-    slider.slide(np.zeros((1, 1, 54), "float32"))  # window 1: its head term is kept
+    enc, seen, slider = _slid_once(filters, units)  # window 1: its head term is kept
     with_head = _rows_per_level(seen)
     for _ in range(8):
         slider.slide(np.zeros((1, 1, 54), "float32"))
@@ -147,15 +155,9 @@ def test_head_macs_are_what_a_kept_head_term_saves_a_slide():
 def test_last_row_macs_are_the_taps_a_slide_skips():
     """A slide's tap products (H1 1 row; H2 3; H3 4 + 1, its head kept): H3's last
     row takes 3 of 5 taps; what that skips is last_row_macs."""
-    from cha_tf import tap_slide
     from cha_tf.complexity import last_row_macs
     filters, units = (4, 8, 8), 6
-    enc, seen = _counting_encoder(filters, units)
-    slider = tap_slide.TapSlider(enc, enc.prepare_tap_weights(), 20)
-    slider.start(np.zeros((1, 20, 54), "float32"))
-    slider.precompute_heads(20)
-    seen.clear()
-    slider.slide(np.zeros((1, 1, 54), "float32"))
+    enc, seen, _ = _slid_once(filters, units)
     full = [_count([k]) for level in enc.levels
             for k in [np.asarray(level.prepare_tap_weights()[0])]]  # batched: no zeros
     assert [(i, rows) for i, rows, _ in seen] == [(0, 1), (1, 3), (2, 4), (2, 1)]
