@@ -154,12 +154,9 @@ def forecast_macs(skeleton="h36m", encoder_type="chm", observed=50, window=20, h
     if not (reuse_convolutions and encoder_type == "chm"):
         return long_enc + horizon * (short_enc + decoder)
     if slide_by == "tap_products":
-        positions = tap_product_rows(kernel)
+        slid = tap_slide_macs(skeleton, window, kernel, filters, feature_units)
     else:
-        positions = slid_positions(window, kernel)
-    slid = encoder_macs("chm", skeleton, window, positions, **widths)
-    if slide_by == "tap_products":
-        slid -= last_row_macs(skeleton, window, kernel, filters, feature_units)
+        slid = encoder_macs("chm", skeleton, window, slid_positions(window, kernel), **widths)
     return long_enc + short_enc + (horizon - 1) * slid + horizon * decoder
 
 
@@ -203,6 +200,16 @@ def last_row_macs(skeleton="h36m", window=20, kernel=5, filters=(64, 256, 320),
                if i and row_groups(1 + i * right)[-1] == 1)
 
 
+def tap_slide_macs(skeleton="h36m", window=20, kernel=5, filters=(64, 256, 320),
+                   feature_units=256):
+    """Multiply-adds of one slide by tap products (``TapSlider.slide``, its head
+    included): the products of ``tap_product_rows`` rows per level and the output
+    FC, less ``last_row_macs``."""
+    return (encoder_macs("chm", skeleton, window, tap_product_rows(kernel),
+                         filters=tuple(filters), units=feature_units)
+            - last_row_macs(skeleton, window, kernel, filters, feature_units))
+
+
 def stream_macs(skeleton="h36m", observed=50, window=20, horizon=25, kernel=5,
                 filters=(64, 256, 320), feature_units=256, decoder_units=256):
     """Multiply-adds of one push of a LiteRT stream (``cha_tf.streaming.stream_step``
@@ -214,8 +221,7 @@ def stream_macs(skeleton="h36m", observed=50, window=20, horizon=25, kernel=5,
     decoder = 2 * feature_units * decoder_units + decoder_units * d
     long_slide = encoder_macs("chm", skeleton, observed, slid_positions(observed, kernel),
                               **widths)
-    slid = (encoder_macs("chm", skeleton, window, tap_product_rows(kernel), **widths)
-            - last_row_macs(skeleton, window, kernel, filters, feature_units))
+    slid = tap_slide_macs(skeleton, window, kernel, filters, feature_units)
     # tap_slide.cached_heads: a head reads the window's first 3 * (kernel - 1) frames.
     cached = max(0, window - 3 * (kernel - 1))
     heads = head_macs(skeleton, window, kernel, filters, feature_units)
