@@ -308,8 +308,8 @@ class CHA(keras.Model):
         that read only the seed first, then, whenever a window's head is not known,
         every head the frames so far give (windows 9-16 and 17-24 of 25)."""
         frames = [self._decode(long_feature, feature, last)]
-        for k in range(1, self.horizon):
-            if slider.start_frame + 1 not in slider.heads:  # window k's head
+        for _ in range(1, self.horizon):
+            if slider.start_frame + 1 not in slider.heads:  # the next window's head
                 slider.precompute_heads(slider.start_frame + self.short_window,
                                         last=self.horizon - 1)
             feature = slider.slide(ops.reshape(frames[-1], (-1, 1, self.num_dims)))
