@@ -30,8 +30,13 @@ class ScoringSource:
     num_dims: int = None
 
     def loaded_line(self):
-        """What ``eval.py`` prints once the weights are loaded."""
-        return f"loaded {self.loaded} ({self.trained_on}, {self.num_dims} dims)"
+        """What ``eval.py`` prints once the weights are loaded (an average says so,
+        not only the checkpoint it ends at)."""
+        what = self.loaded
+        if self.averaged_steps:
+            what = (f"the mean of {len(self.averaged_steps)} checkpoints, steps "
+                    f"{min(self.averaged_steps)} to {max(self.averaged_steps)}, ending at {self.loaded}")
+        return f"loaded {what} ({self.trained_on}, {self.num_dims} dims)"
 
 
 def _source_label(config, paths, model):

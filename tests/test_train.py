@@ -407,7 +407,9 @@ def test_evaluated_steps_stay_loadable_beyond_the_recent_checkpoints(tmp_path):
                 f"--output_dir={folder}", "--dtype=float32"])
     averaged = run_config.read_run_config(folder)["pretrained"]["source"]["averaged_checkpoints"]
     assert [os.path.basename(p) for p in averaged] == ["ckpt-2", "ckpt-4", "ckpt-6"]
-    run_script(["eval.py", f"--model_dir={d}", "--checkpoint=2-6", f"--output_json={by_range}"])
+    by_range_run = run_script(["eval.py", f"--model_dir={d}", "--checkpoint=2-6",
+                               f"--output_json={by_range}"])
+    assert "loaded the mean of 3 checkpoints, steps 2 to 6, ending at " in by_range_run.stdout
     run_script(["eval.py", f"--model_dir={folder}", f"--output_json={out}"])
     mean = json.load(open(by_range))
     assert mean["averaged_steps"] == [2, 4, 6]
