@@ -34,8 +34,9 @@ class ScoringSource:
         not only the checkpoint it ends at)."""
         what = self.loaded
         if self.averaged_steps:
-            what = (f"the mean of {len(self.averaged_steps)} checkpoints, steps "
-                    f"{min(self.averaged_steps)} to {max(self.averaged_steps)}, ending at {self.loaded}")
+            steps = self.averaged_steps
+            what = (f"the mean of {len(steps)} checkpoints, steps {min(steps)} to {max(steps)}, "
+                    f"ending at {self.loaded}")
         return f"loaded {what} ({self.trained_on}, {self.num_dims} dims)"
 
 
