@@ -34,10 +34,13 @@ class ScoringSource:
         not only the checkpoint it ends at)."""
         what = self.loaded
         if self.averaged_steps:
-            steps = self.averaged_steps
-            what = (f"the mean of {len(steps)} checkpoints, steps {min(steps)} to {max(steps)}, "
-                    f"ending at {self.loaded}")
+            what = f"the {_average_label(self.averaged_steps)}, ending at {self.loaded}"
         return f"loaded {what} ({self.trained_on}, {self.num_dims} dims)"
+
+
+def _average_label(steps):
+    """How an average of the checkpoints of ``steps`` is named."""
+    return f"mean of {len(steps)} checkpoints, steps {min(steps)} to {max(steps)}"
 
 
 def _source_label(config, paths, model):
@@ -47,8 +50,7 @@ def _source_label(config, paths, model):
     path = run_config.last_checkpoint(paths)
     label, dtype = os.path.basename(path), None
     if len(paths) > 1:
-        steps = [run_config.checkpoint_step(p) for p in paths]
-        label = f"mean of {len(paths)} checkpoints, steps {min(steps)} to {max(steps)}"
+        label = _average_label([run_config.checkpoint_step(p) for p in paths])
     if "pretrained" in config:  # a pretrained folder: name the checkpoint it came from
         origin_record = config["pretrained"].get("source") or {}
         label = os.path.basename(origin_record.get("checkpoint") or "weights")
