@@ -164,7 +164,8 @@ def score(source, dataset, zero_velocity_baseline=True):
     """What ``eval.py`` reports of ``source`` on ``dataset``: ``(result, predictions,
     baselines)``. ``result`` is ``data_utils.evaluate``'s (per window too) with the
     out-of-range report of ``data_utils.ood`` and, for an average, its steps;
-    ``baselines`` holds zero-velocity on the same windows (``{}`` without it)."""
+    ``baselines`` holds zero-velocity on the same windows (``{}`` without it), whose
+    average without the flagged windows ``result["baselines"]`` records too."""
     import data_utils
     from data_utils import ood
     result, predictions = data_utils.evaluate(source.predictor, dataset, model_name=source.name,
@@ -177,9 +178,13 @@ def score(source, dataset, zero_velocity_baseline=True):
     baselines = {}
     if zero_velocity_baseline:
         zv = data_utils.evaluate(data_utils.zero_velocity_predictor, dataset,
-                                 model_name="zero-velocity")
+                                 model_name="zero-velocity", per_window=True)
+        zv_without = ood.average_without_flagged(zv, result["out_of_distribution"])
+        for entry in zv["actions"].values():
+            del entry["window_errors"]  # the model's are kept; the baseline's means suffice
         baselines["zero-velocity"] = zv
-        result["baselines"] = {"zero_velocity": {"actions": zv["actions"], "average": zv["average"]}}
+        result["baselines"] = {"zero_velocity": {"actions": zv["actions"], "average": zv["average"],
+                                                 "average_without_flagged": zv_without}}
     return result, predictions, baselines
 
 

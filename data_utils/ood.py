@@ -96,7 +96,19 @@ def render_markdown(result):
                   f"({without['windows_left_out']} left out): "
                   + ", ".join(f"{h} ms {v:.3f}" for h, v in zip(horizons, without["mean"]))
                   + ". The per-action errors in the table are those of the windows kept."]
+        baseline = _baseline_without(result)
+        if baseline:
+            lines += ["", "Zero-velocity on the same windows: "
+                      + ", ".join(f"{h} ms {v:.3f}" for h, v in zip(horizons, baseline["mean"]))
+                      + "."]
     return "\n".join(lines) + "\n"
+
+
+def _baseline_without(result):
+    """The zero-velocity baseline's average without the flagged windows, where the
+    result carries one (``cha_tf.scoring.score`` adds it beside a model's)."""
+    without = result.get("baselines", {}).get("zero_velocity", {}).get("average_without_flagged")
+    return without if without and without["mean"] else None
 
 
 def render_terminal(result):
@@ -117,4 +129,9 @@ def render_terminal(result):
         lines.append(f"  average without them ({without['windows_left_out']} left out): "
                      + ", ".join(f"{h}ms {v:.3f}"
                                  for h, v in zip(result["horizons_ms"], without["mean"])))
+        baseline = _baseline_without(result)
+        if baseline:
+            lines.append("  zero-velocity without them: "
+                         + ", ".join(f"{h}ms {v:.3f}"
+                                     for h, v in zip(result["horizons_ms"], baseline["mean"])))
     return "\n".join(lines)

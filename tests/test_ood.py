@@ -48,3 +48,27 @@ def test_eval_reports_the_out_of_range_windows(tmp_path):
     assert result["average_without_flagged"]["windows_left_out"] == sum(
         len(e["flagged"]) for e in result["out_of_distribution"]["actions"].values())
     assert "## Out-of-range test windows" in open(tmp_path / "r.md").read()
+
+
+def test_score_gives_zero_velocity_without_the_same_windows(synthetic_dataset):
+    """Beside a model's average without the flagged windows, its report gives the
+    zero-velocity baseline's on the same windows (the README's paired rows)."""
+    from cha_tf import scoring
+    ds = copy.deepcopy(synthetic_dataset)
+    ds.test["walking"].observed[3, 0, 0] = -8.0  # window 3 of walking: 8 sd
+    shifted = lambda x: zero_velocity_predictor(x) + 0.01  # noqa: E731 (not the baseline itself)
+    source = scoring.ScoringSource(predictor=shifted, name="shifted", stats=ds.stats)
+    result, _, baselines = scoring.score(source, ds)
+    baseline = result["baselines"]["zero_velocity"]
+    assert result["average_without_flagged"]["windows_left_out"] == 1
+    assert baseline["average_without_flagged"]["windows_left_out"] == 1
+    plain = evaluate(zero_velocity_predictor, ds, per_window=True)
+    errors = np.asarray(plain["actions"]["walking"]["window_errors"])
+    np.testing.assert_allclose(baseline["average_without_flagged"]["actions"]["walking"]["mean"],
+                               np.delete(errors, 3, axis=0).mean(0))
+    assert baseline["average_without_flagged"]["mean"] != result["average_without_flagged"]["mean"]
+    assert "window_errors" not in baseline["actions"]["walking"]
+    assert "window_errors" not in baselines["zero-velocity"]["actions"]["walking"]
+    text = ood.render_markdown(result)
+    assert "Zero-velocity on the same windows: 80 ms " in text
+    assert "zero-velocity without them: 80ms " in ood.render_terminal(result)
