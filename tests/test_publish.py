@@ -28,7 +28,8 @@ def test_publish_writes_everything_and_replaces_previous_results(tiny_run, tmp_p
     coverage = json.load(open(os.path.join(tiny_run, "config.json")))["train_coverage"]
     assert record["train_coverage"] == coverage and coverage["walking"]["files"] == 12
     assert record["eval_precision"] == "float32"  # the run's own
-    assert {"model.weights.h5", "eval_srnn8.json", "eval_srnn8.md"} <= set(os.listdir(pre))
+    assert {"model.weights.h5", "eval_srnn8.json", "eval_srnn8.md", "eval_256.json",
+            "eval_256.md"} <= set(os.listdir(pre))
     assert (json.load(open(os.path.join(pre, "eval_srnn8.json")))["average"]
             == json.load(open(os.path.join(out, "eval_srnn8.json")))["average"])
 

@@ -21,7 +21,7 @@ results untouched):
 With ``--pretrained_dir`` the checkpoint is first written as a float16
 pretrained folder (as ``python -m cha_tf.pretrained``, which refuses an existing
 folder), the published numbers are those of the shipped weights, and the
-folder gets its ``eval_srnn8.json/.md``.
+folder gets its ``eval_srnn8.json/.md`` and ``eval_256.json/.md``.
 Only wires flags to library calls: ``cha_tf.pretrained.pretrained_from_run``,
 ``cha_tf.scoring`` (what ``eval.py`` computes, with one loaded model for both
 protocols) and ``data_utils``.
@@ -279,7 +279,7 @@ def _put_in_place(tmp, output, pretrained):
         os.rename(output, backup)
     if pretrained:
         # The folder's own record of what its weights give (tests/test_pretrained.py).
-        for name in ("eval_srnn8.json", "eval_srnn8.md"):
+        for name in ("eval_srnn8.json", "eval_srnn8.md", "eval_256.json", "eval_256.md"):
             shutil.copy(os.path.join(tmp, name), os.path.join(pretrained, name))
     os.rename(tmp, output)
     if backup:
