@@ -108,3 +108,25 @@ def test_readme_results_tables_are_the_shipped_files(protocol):
     for label, cells in rows:
         want = [None if v is None else f"{v:.3f}" for v in _expected(label, protocol)]
         assert cells == want, f"README, {protocol} table, row {label!r}: {cells} != {want}"
+
+
+def test_results_index_lists_every_run_folder_with_its_numbers():
+    """results/README.md has a row for each run folder, whose 80 / 400 / 1000 ms
+    cell is that folder's eval_srnn8.json (n/a for a folder without one)."""
+    results = os.path.join(ROOT, "results")
+    rows = {}
+    for _, line in _prose_lines(os.path.join(results, "README.md")):
+        link = re.match(r"\| \[`[^`]+`\]\(([^)]+)\) \|", line)
+        if link:
+            rows[link.group(1).rstrip("/")] = [c.strip() for c in line.strip().strip("|").split("|")]
+    folders = {os.path.relpath(p, results) for name in ("h36m", "cmu")
+               for p in glob.glob(os.path.join(results, name, "*")) if os.path.isdir(p)}
+    assert folders == set(rows), (sorted(folders - set(rows)), sorted(set(rows) - folders))
+    for folder, cells in rows.items():
+        path = os.path.join(results, folder, "eval_srnn8.json")
+        want = "n/a"
+        if os.path.exists(path):
+            result = json.load(open(path))
+            mean = [result["average"]["mean"][result["horizons_ms"].index(ms)] for ms in (80, 400, 1000)]
+            want = " / ".join(f"{v:.3f}" for v in mean)
+        assert cells[4] == want, f"results/README.md, {folder}: {cells[4]!r} != {want!r}"
