@@ -94,14 +94,18 @@ def render_markdown(result):
     if without and without["mean"]:
         lines += ["", f"Average over the actions without the out-of-range windows "
                   f"({without['windows_left_out']} left out): "
-                  + ", ".join(f"{h} ms {v:.3f}" for h, v in zip(horizons, without["mean"]))
+                  + _by_horizon(horizons, without["mean"], " ms")
                   + ". The per-action errors in the table are those of the windows kept."]
         baseline = _baseline_without(result)
         if baseline:
             lines += ["", "Zero-velocity on the same windows: "
-                      + ", ".join(f"{h} ms {v:.3f}" for h, v in zip(horizons, baseline["mean"]))
-                      + "."]
+                      + _by_horizon(horizons, baseline["mean"], " ms") + "."]
     return "\n".join(lines) + "\n"
+
+
+def _by_horizon(horizons, values, unit="ms"):
+    """``80ms 0.310, 160ms 0.489, ...``: one value per horizon."""
+    return ", ".join(f"{h}{unit} {v:.3f}" for h, v in zip(horizons, values))
 
 
 def _baseline_without(result):
@@ -127,11 +131,9 @@ def render_terminal(result):
                           for a, w in flagged.items()) or "none")]
     if flagged and without["mean"]:
         lines.append(f"  average without them ({without['windows_left_out']} left out): "
-                     + ", ".join(f"{h}ms {v:.3f}"
-                                 for h, v in zip(result["horizons_ms"], without["mean"])))
+                     + _by_horizon(result["horizons_ms"], without["mean"]))
         baseline = _baseline_without(result)
         if baseline:
             lines.append("  zero-velocity without them: "
-                         + ", ".join(f"{h}ms {v:.3f}"
-                                     for h, v in zip(result["horizons_ms"], baseline["mean"])))
+                         + _by_horizon(result["horizons_ms"], baseline["mean"]))
     return "\n".join(lines)

@@ -59,6 +59,11 @@ def test_every_relative_link_in_the_docs_resolves():
     assert not broken, "\n".join(broken)
 
 
+def _cells(line):
+    """The cells of a markdown table row, stripped."""
+    return [c.strip() for c in line.strip().strip("|").split("|")]
+
+
 def _readme_tables():
     """``{protocol: [(label, [cell or None per horizon])]}`` of the README's results tables."""
     tables, protocol = {}, None
@@ -69,7 +74,7 @@ def _readme_tables():
         elif protocol and line.startswith("|---"):
             continue
         elif protocol and line.startswith("|"):
-            cells = [c.strip().strip("*") for c in line.strip().strip("|").split("|")]
+            cells = [c.strip("*") for c in _cells(line)]
             tables[protocol].append((cells[0], [None if c == "n/a" else c for c in cells[1:]]))
         else:
             protocol = None
@@ -118,7 +123,7 @@ def test_results_index_lists_every_run_folder_with_its_numbers():
     for _, line in _prose_lines(os.path.join(results, "README.md")):
         link = re.match(r"\| \[`[^`]+`\]\(([^)]+)\) \|", line)
         if link:
-            rows[link.group(1).rstrip("/")] = [c.strip() for c in line.strip().strip("|").split("|")]
+            rows[link.group(1).rstrip("/")] = _cells(line)
     folders = {os.path.relpath(p, results) for name in ("h36m", "cmu")
                for p in glob.glob(os.path.join(results, name, "*")) if os.path.isdir(p)}
     assert folders == set(rows), (sorted(folders - set(rows)), sorted(set(rows) - folders))
