@@ -6,14 +6,73 @@ directory, checkpoint) print one ``error: ...`` line naming the file, line,
 flag or path and exit with status 2; ``--verbose`` shows their traceback too.
 Unexpected errors keep their traceback. TensorFlow's C++ start-up lines
 (oneDNN notices, absl warnings) are silenced unless ``TF_CPP_MIN_LOG_LEVEL``
-is set by the user.
+is set by the user: the variable hides most of them, and ``import tensorflow``
+runs with its INFO and WARNING lines filtered from stderr, since TensorFlow 2.22
+logs the oneDNN notice (on CPUs where oneDNN is on by default) before it reads
+the variable.
 """
 
 import errno
+import importlib.machinery
 import os
+import re
 import sys
+import tempfile
+from contextlib import contextmanager
 
+_USER_LOG_LEVEL = "TF_CPP_MIN_LOG_LEVEL" in os.environ
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+# absl's "I0000 00:00:1798140215.52 8707 port.cc:153] ..." lines and its pre-init warning.
+_START_UP_LINE = re.compile(
+    r"[IW]\d{4} [\d:.]+ +\d+ \S+:\d+\] "
+    r"|WARNING: All log messages before absl::InitializeLog\(\) is called")
+
+
+@contextmanager
+def _start_up_lines_filtered():
+    """Send fd 2 to a temporary file meanwhile; then copy back all but start-up lines."""
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+        captured = tempfile.TemporaryFile()
+    except OSError:  # no stderr to filter
+        yield
+        return
+    os.dup2(captured.fileno(), 2)
+    try:
+        yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+        captured.seek(0)
+        text = captured.read().decode(errors="replace")
+        captured.close()
+        sys.stderr.write("".join(line for line in text.splitlines(keepends=True)
+                                 if not _START_UP_LINE.match(line)))
+        sys.stderr.flush()
+
+
+class _QuietTensorFlowImport:
+    """Meta-path finder: the first ``import tensorflow`` runs inside the filter above."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "tensorflow":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        if spec is not None and spec.loader is not None:
+            exec_module = spec.loader.exec_module
+
+            def quiet_exec_module(module):
+                with _start_up_lines_filtered():
+                    exec_module(module)
+            spec.loader.exec_module = quiet_exec_module
+        return spec
+
+
+if not _USER_LOG_LEVEL and "tensorflow" not in sys.modules:
+    sys.meta_path.insert(0, _QuietTensorFlowImport())
 
 from absl import app, flags  # noqa: E402
 

@@ -280,13 +280,16 @@ def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path, monkeypatch):
 
 
 def test_scripts_hide_tensorflows_start_up_lines_unless_asked(tiny_run):
-    """TensorFlow's C++ start-up lines (CPU feature notices, absl's pre-init warning)
-    are not shown by default (``cha_tf.cli``); a user's TF_CPP_MIN_LOG_LEVEL shows them."""
+    """TensorFlow's C++ start-up lines (CPU feature notices, absl's pre-init warning,
+    the oneDNN notice that TF_CPP_MIN_LOG_LEVEL alone does not hide) are not shown by
+    default (``cha_tf.cli``); a user's TF_CPP_MIN_LOG_LEVEL shows them. oneDNN is
+    forced on: it is on by default only on some CPUs."""
     import subprocess
     import sys
 
     from conftest import ROOT
     env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    env["TF_ENABLE_ONEDNN_OPTS"] = "1"
     command = [sys.executable, "eval.py", f"--model_dir={tiny_run}", "--actions=walking"]
     noisy = ("cpu_feature_guard", "oneDNN", "absl::InitializeLog", "I0000 ", "W0000 ")
     quiet = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True,
@@ -297,3 +300,18 @@ def test_scripts_hide_tensorflows_start_up_lines_unless_asked(tiny_run):
     shown = subprocess.run(command, cwd=ROOT, env=dict(env, TF_CPP_MIN_LOG_LEVEL="0"),
                            capture_output=True, text=True, timeout=300)
     assert any(n in shown.stderr for n in noisy), shown.stderr[-2000:]
+
+
+def test_start_up_filter_drops_only_absl_info_and_warning_lines(capfd):
+    """What ``import tensorflow`` writes to fd 2 comes back, less absl's I/W lines."""
+    from cha_tf.cli import _start_up_lines_filtered
+    with _start_up_lines_filtered():
+        os.write(2, b"WARNING: All log messages before absl::InitializeLog() is called are "
+                    b"written to STDERR\n"
+                    b"I0000 00:00:1798139258.499534    4920 port.cc:153] oneDNN custom ...\n"
+                    b"W1224 19:23:11.123456  77 cpu_feature_guard.cc:210] rebuild ...\n"
+                    b"E0000 00:00:1798139258.5 4920 cuda_dnn.cc:8310] kept: an error\n"
+                    b"UserWarning: kept too\n")
+    err = capfd.readouterr().err
+    assert err == ("E0000 00:00:1798139258.5 4920 cuda_dnn.cc:8310] kept: an error\n"
+                   "UserWarning: kept too\n"), err
