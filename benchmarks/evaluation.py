@@ -35,9 +35,9 @@ import time
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+from cha_tf import cli  # noqa: E402,F401  (hides TensorFlow's start-up lines)
 from data_utils.windows import PROTOCOLS  # noqa: E402
 
 _DATASET = flags.DEFINE_enum("dataset", "synthetic", ["h36m", "cmu", "synthetic"],

@@ -27,9 +27,9 @@ import time
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+from cha_tf import cli  # noqa: E402,F401  (hides TensorFlow's start-up lines)
 
 GRAPHS = ("keras", "saved_model", "saved_model_xla", "litert_fp32", "litert_float16",
           "litert_int8", "stream_keras", "stream_saved_model", "stream_litert_fp32",

@@ -15,8 +15,8 @@ import time
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from cha_tf import cli  # noqa: E402,F401  (hides TensorFlow's start-up lines)
 from cha_tf.choices import PRECISIONS  # noqa: E402
 
 _BATCHES = flags.DEFINE_list("batches", ["16", "1"], "Batch sizes to time.")

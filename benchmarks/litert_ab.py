@@ -19,8 +19,8 @@ import time
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from cha_tf import cli  # noqa: E402,F401  (hides TensorFlow's start-up lines)
 
 _FILES = flags.DEFINE_list("files", None, "The .tflite files (of cha_tf exports) to compare.")
 _ROUNDS = flags.DEFINE_integer("rounds", 30, "Rounds; each times every file in turn.")

@@ -17,8 +17,8 @@ import sys
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from cha_tf import cli  # noqa: E402,F401  (hides TensorFlow's start-up lines)
 
 _SAVED_MODEL = flags.DEFINE_string("saved_model", None, "SavedModel EXPORT_DIR/VERSION.")
 _LITERT_DIR = flags.DEFINE_string("litert_dir", None, "LiteRT export EXPORT_DIR/VERSION.")

@@ -26,9 +26,9 @@ import time
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+from cha_tf import cli  # noqa: E402,F401  (hides TensorFlow's start-up lines)
 from cha_tf.choices import PRECISIONS  # noqa: E402
 
 _OUTPUT_JSON = flags.DEFINE_string("output_json", None, "Write the figures here.")

@@ -31,8 +31,8 @@ import os
 
 from cha_tf.choices import EXPORT_FORMATS, LITERT_VARIANTS, PRECISIONS
 
-if __name__ == "__main__":  # quiet TensorFlow's C++ start-up lines (cha_tf.cli)
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+if __name__ == "__main__":  # hide TensorFlow's start-up lines before anything imports it
+    from cha_tf import cli  # noqa: F401
 
 __all__ = ["ServingModule", "export_model", "export_run", "next_version", "read_metadata"]
 # Public here since the first export module; imported when first used, so that a

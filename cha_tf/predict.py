@@ -17,8 +17,8 @@ import types
 
 import numpy as np
 
-if __name__ == "__main__":  # quiet TensorFlow's C++ start-up lines (cha_tf.cli)
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+if __name__ == "__main__":  # hide TensorFlow's start-up lines before anything imports it
+    from cha_tf import cli  # noqa: F401
 
 from data_utils import clips  # noqa: E402
 from data_utils.io import DataError  # noqa: E402

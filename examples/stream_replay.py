@@ -18,8 +18,8 @@ import time
 
 from absl import app, flags
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from cha_tf import cli  # noqa: E402,F401  (hides TensorFlow's start-up lines)
 
 _MODEL = flags.DEFINE_string("model", None, "LiteRT export, SavedModel or run folder.")
 _VARIANT = flags.DEFINE_enum("variant", "int8", ["fp32", "float16", "int8"],

@@ -279,18 +279,27 @@ def test_training_curves_from_a_runs_own_logs(tiny_run, tmp_path, monkeypatch):
         plot_training_curves(str(tmp_path / "y.png"), {})
 
 
-def test_scripts_hide_tensorflows_start_up_lines_unless_asked(tiny_run):
+@pytest.mark.parametrize("script", ["eval", "predict"])
+def test_scripts_hide_tensorflows_start_up_lines_unless_asked(tiny_run, tmp_path, script):
     """TensorFlow's C++ start-up lines (CPU feature notices, absl's pre-init warning,
     the oneDNN notice that TF_CPP_MIN_LOG_LEVEL alone does not hide) are not shown by
-    default (``cha_tf.cli``); a user's TF_CPP_MIN_LOG_LEVEL shows them. oneDNN is
+    default (``cha_tf.cli``; ``python -m cha_tf.predict`` used to set the variable itself,
+    which turned the filter off); a user's TF_CPP_MIN_LOG_LEVEL shows them. oneDNN is
     forced on: it is on by default only on some CPUs."""
     import subprocess
     import sys
 
+    import numpy as np
+
     from conftest import ROOT
     env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
     env["TF_ENABLE_ONEDNN_OPTS"] = "1"
-    command = [sys.executable, "eval.py", f"--model_dir={tiny_run}", "--actions=walking"]
+    if script == "eval":
+        command = [sys.executable, "eval.py", f"--model_dir={tiny_run}", "--actions=walking"]
+    else:
+        np.savetxt(tmp_path / "clip.txt", np.zeros((120, 99)), delimiter=",")
+        command = [sys.executable, "-m", "cha_tf.predict", f"--model_dir={tiny_run}",
+                   f"--input={tmp_path / 'clip.txt'}", f"--output={tmp_path / 'f.npz'}"]
     noisy = ("cpu_feature_guard", "oneDNN", "absl::InitializeLog", "I0000 ", "W0000 ")
     quiet = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True,
                            timeout=300)
