@@ -26,6 +26,7 @@ from tensorflow.core.protobuf import trackable_object_graph_pb2
 from cha_tf import run_dir
 from cha_tf.optimization import LR_SCHEDULES, adam_optimizer, learning_rate_schedule  # noqa: F401
 from cha_tf.preset import assign_weights
+from cha_tf.progress import Throughput, format_duration
 from cha_tf.predictors import keras_predictor
 from cha_tf.run_config import EVALUATED_DIR, HISTORY_FILE, append_jsonl, read_jsonl
 # Re-exported: the schedule, optimizer and runtime pieces live in modules of their own.
@@ -85,24 +86,6 @@ def restore_latest(checkpoint, manager, log=print, optional=("seed_states",),
             if on_unreadable is not None:
                 on_unreadable(path)
     return None
-
-
-class _Throughput:
-    """Samples per second of a run's steps, timed from its third step (the first
-    two trace the step function)."""
-
-    def __init__(self, start, batch_size):
-        self.start, self.batch_size = start, batch_size
-        self.timed_from, self.timed_t = None, None
-
-    def tick(self, done):
-        if self.timed_from is None and done - self.start >= 2:
-            self.timed_from, self.timed_t = done, time.time()
-
-    def rate(self, done):
-        if self.timed_from is None or done <= self.timed_from:
-            return None
-        return (done - self.timed_from) * self.batch_size / (time.time() - self.timed_t)
 
 
 class Trainer:
@@ -403,7 +386,7 @@ class Trainer:
         # Installed before the catch-up evaluation, so that a SIGTERM during it
         # also ends with the clean message (after the evaluation is recorded).
         previous = self._install_signals()
-        t0, clock = time.time(), _Throughput(start, self.batch_size)
+        t0, clock = time.time(), Throughput(start, self.batch_size)
         try:
             status, evaluated = self._train_steps(start, catch_up, writer, clock)
         finally:
@@ -422,7 +405,7 @@ class Trainer:
         if writer is not None:
             writer.flush()
         return {"status": status, "step": step, "seconds": elapsed,
-                "samples_per_second": clock.rate(step),
+                "samples_per_second": clock.mean_rate(),
                 "checkpoint": self.manager.latest_checkpoint}
 
     def _train_steps(self, start, catch_up, writer, clock):
@@ -451,23 +434,27 @@ class Trainer:
             done = step + 1
             clock.tick(done)
             if done % self.log_every == 0 or done == self.iterations:
-                self._log_progress(done, loss, reg, clock.rate(done), writer)
+                self._log_progress(done, loss, reg, clock, writer)
             if self.checkpoint_every and done % self.checkpoint_every == 0:
                 self.save()
             if self.eval_every and done % self.eval_every == 0:
-                self.evaluate(done, writer)
+                with clock.evaluation():
+                    self.evaluate(done, writer)
                 evaluated = done
             if self._stop_signal:
                 return "interrupted", evaluated
         return status, evaluated
 
-    def _log_progress(self, done, loss, reg, rate, writer):
-        """The progress line of step ``done``, and (chief) its ``metrics.jsonl`` record
-        and TensorBoard scalars."""
-        left = ((self.iterations - done) * self.batch_size / rate) if rate else None
+    def _log_progress(self, done, loss, reg, clock, writer):
+        """The progress line of step ``done`` (the recent rate and the time left,
+        ``cha_tf.progress``), and (chief) its ``metrics.jsonl`` record and TensorBoard
+        scalars."""
+        rate = clock.rate()
+        left = clock.seconds_left(done, self.iterations, self.eval_every)
         lr = self.current_learning_rate()
         self.log(f"step {done}/{self.iterations}  loss {loss:.4f}  l2 {reg:.4f}  lr {lr:.3g}  "
-                 + (f"{rate:.1f} samples/s  ETA {_fmt(left)}" if rate else "warming up"))
+                 + (f"{rate:.1f} samples/s  ETA {format_duration(left)}" if rate
+                    else "warming up"))
         if not self.is_chief:
             return
         append_jsonl(os.path.join(self.model_dir, "metrics.jsonl"),
@@ -479,10 +466,3 @@ class Trainer:
             tf.summary.scalar("train/learning_rate", lr)
             if rate:
                 tf.summary.scalar("train/samples_per_second", rate)
-
-
-def _fmt(seconds):
-    if seconds is None:
-        return "?"
-    seconds = int(seconds)
-    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
