@@ -30,7 +30,7 @@ class Throughput:
         self._marks = collections.deque()  # (step done, step seconds so far)
         self._step_seconds = 0.0
         self._last = None
-        self._first = self._done = None  # the first and latest timed steps
+        self._first = None  # the first timed step
         self._evaluations = []  # seconds each timed evaluation took
 
     def tick(self, done):
@@ -41,7 +41,6 @@ class Throughput:
                 self._last, self._first = now, done
                 self._marks.append((done, 0.0))
             return
-        self._done = done
         self._step_seconds += now - self._last
         self._last = now
         self._marks.append((done, self._step_seconds))
@@ -65,14 +64,15 @@ class Throughput:
         if len(self._marks) < 2:
             return None
         (first, at_first), (last, at_last) = self._marks[0], self._marks[-1]
-        return (last - first) * self.batch_size / (at_last - at_first) if at_last > at_first \
-            else None
+        if at_last <= at_first:
+            return None
+        return (last - first) * self.batch_size / (at_last - at_first)
 
     def mean_rate(self):
         """Samples per second over every timed step of this start."""
-        if self._done is None or self._step_seconds <= 0:
+        if self._step_seconds <= 0:
             return None
-        return (self._done - self._first) * self.batch_size / self._step_seconds
+        return (self._marks[-1][0] - self._first) * self.batch_size / self._step_seconds
 
     def seconds_left(self, done, iterations, eval_every):
         """Steps left at the recent rate, plus the evaluations still due (every
