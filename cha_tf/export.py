@@ -32,7 +32,7 @@ import os
 from cha_tf.choices import EXPORT_FORMATS, LITERT_VARIANTS, PRECISIONS
 
 if __name__ == "__main__":  # hide TensorFlow's start-up lines before anything imports it
-    from cha_tf import cli  # noqa: F401
+    from cha_tf import cli
 
 __all__ = ["ServingModule", "export_model", "export_run", "next_version", "read_metadata"]
 # Public here since the first export module; imported when first used, so that a
@@ -152,7 +152,6 @@ if __name__ == "__main__":
     flags.DEFINE_string("model_dir", None, "A train.py run directory.")
     flags.DEFINE_string("export_dir", None, "Export base folder (TF Serving's model base path).")
     flags.DEFINE_integer("version", None, "Version number (default: next free integer).")
-    from cha_tf import cli
     from cha_tf.checkpoint_spec import define_checkpoint_flag
     define_checkpoint_flag("Checkpoint step (default: latest), best_validation (a run trained "
                            "with --validation), or a comma list of steps and A-B ranges whose "

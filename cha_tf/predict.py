@@ -18,7 +18,7 @@ import types
 import numpy as np
 
 if __name__ == "__main__":  # hide TensorFlow's start-up lines before anything imports it
-    from cha_tf import cli  # noqa: F401
+    from cha_tf import cli
 
 from data_utils import clips  # noqa: E402
 from data_utils.io import DataError  # noqa: E402
@@ -169,7 +169,6 @@ def main(argv):
 
 if __name__ == "__main__":
     from absl import flags
-    from cha_tf import cli
     from cha_tf.checkpoint_spec import define_checkpoint_flag
     from data_utils.bvh import DEFAULT_ORDER
     from data_utils.rotations import EULER_ORDERS

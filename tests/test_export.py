@@ -39,7 +39,7 @@ def test_export_serves_raw_frames_like_the_keras_model(tiny_run, tmp_path):
     assert os.path.isfile(os.path.join(path, "saved_model.pb"))
     assert sorted(os.listdir(base)) == ["1"]  # no temporary leftovers
 
-    from cha_tf import export, loading, run_config
+    from cha_tf import export, loading
     from cha_tf.predictors import keras_predictor
     model, stats, _, _ = loading.load_run(tiny_run)
     rng = np.random.RandomState(0)
@@ -104,7 +104,7 @@ def test_failed_export_leaves_no_version(tiny_run, tmp_path, monkeypatch):
 
 
 def test_saved_model_predictor_matches_keras(tiny_run, tmp_path):
-    from cha_tf import export, loading, run_config
+    from cha_tf import export, loading
     from cha_tf.predictors import keras_predictor, saved_model_predictor
     model, stats, config, _ = loading.load_run(tiny_run)
     path = export.export_model(model, stats, "synthetic", str(tmp_path / "e"))
@@ -117,7 +117,7 @@ def test_saved_model_predictor_matches_keras(tiny_run, tmp_path):
 
 def test_xla_and_bf16_exports(tiny_run, tmp_path):
     """--jit_compile serves the same function; --precision=mixed_bfloat16 a close one."""
-    from cha_tf import export, loading, run_config
+    from cha_tf import export, loading
     from cha_tf.predictors import keras_predictor, saved_model_predictor
     model, _, _, _ = loading.load_run(tiny_run)
     x = np.random.RandomState(2).normal(size=(3, 50, model.num_dims)).astype(np.float32)

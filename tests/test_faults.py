@@ -303,7 +303,7 @@ def test_truncated_checkpoint_is_named_by_eval_and_export(run_copy, tmp_path):
 
 
 def test_loaders_find_the_latest_checkpoint_without_the_state_file(run_copy):
-    from cha_tf import loading, run_config
+    from cha_tf import loading
     with open(os.path.join(run_copy, "checkpoints", "checkpoint"), "wb") as f:
         f.write(b"\x00\xff")
     model, _, _, path = loading.load_run(run_copy)

@@ -90,15 +90,15 @@ def test_implementations_share_weights_value_and_gradients(dtype, tolerance):
     groups = [[0, 1, 2], [3, 4, 5, 6], [1, 5]]
     x = tf.constant(np.random.RandomState(5).normal(size=(2, 13, 7)).astype("float32"))
     upstream = tf.constant(np.random.RandomState(6).normal(size=(2, 13, 15)).astype("float32"))
-    results = {}
+    results, weights = {}, None
     for impl in ("per_node", "fused", "im2col", "dense"):
         layer = HierarchicalConv1D(groups=groups, filters=5, dropout=0.0, dtype=dtype,
                                    implementation=impl)
         layer(x)
-        if results:
-            layer.set_weights(weights)
-        else:
+        if weights is None:
             weights = layer.get_weights()
+        else:
+            layer.set_weights(weights)
         out = []
         for training in (True, False):
             with tf.GradientTape() as tape:

@@ -11,7 +11,7 @@ from conftest import ROOT, run_script
 def test_record_path_and_last_checkpoint(tmp_path, monkeypatch):
     """Records name a path inside the working directory relatively, one outside
     it absolutely; the last checkpoint of an average is the highest step, not the last named."""
-    from cha_tf import loading, run_config
+    from cha_tf import run_config
     monkeypatch.chdir(tmp_path)
     assert run_config.record_path(str(tmp_path / "runs" / "a")) == os.path.join("runs", "a")
     assert run_config.record_path("runs/a") == os.path.join("runs", "a")
@@ -25,7 +25,7 @@ def test_record_path_and_last_checkpoint(tmp_path, monkeypatch):
 
 
 def test_pretrained_round_trip_and_refusals(tiny_run, tmp_path):
-    from cha_tf import loading, pretrained, run_config
+    from cha_tf import loading, pretrained
     from cha_tf.predictors import keras_predictor
     model, stats, config, _ = loading.load_run(tiny_run)
     out = str(tmp_path / "pre")
@@ -97,7 +97,7 @@ PUBLISHED = sorted(glob.glob(os.path.join(ROOT, "pretrained", "*", "eval_srnn8.j
 def test_pretrained_weights_reproduce_published_results(result_file):
     """#9: the shipped weights give the shipped numbers on the real data (within 0.005)."""
     import data_utils
-    from cha_tf import loading, run_config
+    from cha_tf import loading
     from cha_tf.predictors import keras_predictor
     folder = os.path.dirname(result_file)
     model, stats, config, _ = loading.load_run(folder)

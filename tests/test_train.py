@@ -20,7 +20,7 @@ TINY = ["--dataset=synthetic", "--rollout=loop", "--filters=4,8,8", "--feature_u
 
 def _weights(ckpt_prefix):
     """Every model weight of a checkpoint, restored through the object graph."""
-    from cha_tf import loading, run_config
+    from cha_tf import loading
     model_dir = ckpt_prefix.split(os.sep + "checkpoints")[0].split(os.sep + "worker-")[0]
     model, _, _, _ = loading.load_run(model_dir, ckpt_prefix)
     return {w.path: np.asarray(w) for w in model.weights}
@@ -119,7 +119,7 @@ def test_sigkill_resume_loses_at_most_checkpoint_every(tmp_path):
 
 
 def _history(model_dir):
-    from cha_tf import loading, run_config
+    from cha_tf import run_config
     return run_config.read_jsonl(os.path.join(model_dir, run_config.HISTORY_FILE))
 
 
@@ -551,7 +551,7 @@ def test_validation_split_is_scored_and_selects_a_step(tmp_path, tiny_run):
     config = json.load(open(os.path.join(d, "config.json")))
     assert config["flags"]["validation"] == "S11"
     assert config["train_files"] and not [n for n in config["train_files"] if "/S11/" in n]
-    from cha_tf import loading, run_config
+    from cha_tf import run_config
     scores = {h["step"]: np.mean(h["validation"]["average"]["mean"]) for h in history}
     best = min(scores, key=lambda k: (scores[k], k))
     assert run_config.best_validation_step(d)[0] == best
@@ -621,7 +621,7 @@ def test_validation_split_is_scored_and_selects_a_step(tmp_path, tiny_run):
 def test_training_files_follow_warm_starts(tmp_path):
     """What a run's weights saw: its own files and those of the runs it was
     warm-started from, through a chain that may loop back on itself."""
-    from cha_tf import loading, run_config
+    from cha_tf import run_config
 
     def run(name, files, source=None):
         folder = tmp_path / name
@@ -641,7 +641,7 @@ def test_training_files_follow_warm_starts(tmp_path):
 def test_checkpoint_ranges_name_the_evaluated_steps(tmp_path):
     """--checkpoint parts: N, A-B (the evaluated steps inside, in order) and
     best_validation alone; errors name the part at fault and what the run has."""
-    from cha_tf import loading, run_config
+    from cha_tf import run_config
     d = str(tmp_path)
     for folder, steps in (("checkpoints", (40, 45, 50)),
                           ("checkpoints/evaluated", (10, 20, 30, 40, 50))):
@@ -673,7 +673,7 @@ def test_checkpoint_ranges_name_the_evaluated_steps(tmp_path):
 
 
 def test_best_validation_step_reads_the_history(tmp_path):
-    from cha_tf import loading, run_config
+    from cha_tf import run_config
     path = tmp_path / "eval_history.jsonl"
 
     def line(step, validation=None):
