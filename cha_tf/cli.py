@@ -4,6 +4,8 @@
 a failed validator) and expected errors (``expected_errors()``: bad data, flags, run
 directory, checkpoint) print one ``error: ...`` line naming the file, line,
 flag or path and exit with status 2; ``--verbose`` shows their traceback too.
+A reader that closes the output pipe (``| head``) ends the command quietly
+(status 1).
 Unexpected errors keep their traceback. TensorFlow's C++ start-up lines
 (oneDNN notices, absl warnings) are silenced unless ``TF_CPP_MIN_LOG_LEVEL``
 is set by the user: the variable hides most of them, and ``import tensorflow``
@@ -127,6 +129,9 @@ def run(main, argv=None):
         except expected_errors() as e:
             return _report(e)
         except OSError as e:
+            if e.errno == errno.EPIPE:  # the reader went away (``| head``): stop quietly
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                return 1
             if e.errno not in (errno.ENOSPC, errno.EDQUOT):
                 raise
             return _report(e)

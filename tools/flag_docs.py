@@ -23,6 +23,7 @@ COMMANDS = (
     ("python eval.py", ["eval.py"], "eval.py"),
     ("python -m cha_tf.export", ["-m", "cha_tf.export"], "export.py"),
     ("python -m cha_tf.pretrained", ["-m", "cha_tf.pretrained"], "pretrained.py"),
+    ("python -m cha_tf.history", ["-m", "cha_tf.history"], "history.py"),
     ("python -m cha_tf.predict", ["-m", "cha_tf.predict"], "predict.py"),
     ("python -m data_utils.convert", ["-m", "data_utils.convert"], "convert.py"),
     ("python tools/publish_run.py", ["tools/publish_run.py"], "publish_run.py"),

@@ -1,0 +1,154 @@
+"""A run's periodic evaluations as one table: what to watch on a long run.
+
+  python -m cha_tf.history --model_dir=runs/cmu_val               # validation mean per step
+  python -m cha_tf.history --model_dir=runs/cmu_val --horizons    # and at each horizon
+  python -m cha_tf.history --model_dir=runs/cmu_val --test        # and the test windows' mean
+
+Reads the run's ``eval_history.jsonl`` (and which ``checkpoints/evaluated/``
+weights are kept); nothing else, no TensorFlow, so it can watch a run while it
+trains. A step evaluated twice (a resumed run that redid steps after its last
+checkpoint) is shown with its first entry, as ``--checkpoint=best_validation``
+counts it. The test windows' column is there to be reported, not to choose a
+checkpoint on (docs/commands.md, ``--validation``).
+"""
+
+import os
+
+from cha_tf import run_config
+
+__all__ = ["history_rows", "format_history"]
+
+
+def _mean(values):
+    return sum(values) / len(values) if values else None
+
+
+def history_rows(model_dir):
+    """One dict per evaluated step of a run, in step order: ``step``,
+    ``validation`` (mean over the horizons, or None without a validation
+    split), ``validation_horizons`` (the per-horizon errors), ``split``
+    (``(holdout, protocol)`` or None), ``test`` (the test windows' mean over
+    the horizons), ``horizons_ms`` and ``kept`` (its weights are in
+    ``checkpoints/evaluated/``, so ``--checkpoint`` can name or average it).
+    FileNotFoundError when the run has no ``eval_history.jsonl``."""
+    path = os.path.join(model_dir, run_config.HISTORY_FILE)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path} not found (is it a train.py run directory with "
+                                "--eval_every, and has it reached its first evaluation?)")
+    kept = set(run_config.evaluated_steps(model_dir))
+    rows = {}
+    for entry in run_config.read_jsonl(path):
+        if "step" not in entry or int(entry["step"]) in rows:
+            continue
+        validation = entry.get("validation") or {}
+        horizons = (validation.get("average") or {}).get("mean") or []
+        step = int(entry["step"])
+        rows[step] = {
+            "step": step, "validation": _mean(horizons), "validation_horizons": horizons,
+            "split": (validation.get("holdout"), validation.get("protocol")) if horizons else None,
+            "test": _mean((entry.get("average") or {}).get("mean") or []),
+            "horizons_ms": validation.get("horizons_ms") or entry.get("horizons_ms") or [],
+            "kept": step in kept}
+    return [rows[s] for s in sorted(rows)]
+
+
+def _split_name(split):
+    holdout, protocol = split
+    return f"{holdout} held out, {protocol} windows" if protocol == "256" else \
+        f"{holdout} held out, protocol {protocol}"
+
+
+def _header(rows, horizons, test, several_splits, kept):
+    cells = ["step"]
+    if any(r["validation"] is not None for r in rows):
+        cells.append("validation")
+        if horizons:
+            ms = next(r["horizons_ms"] for r in rows if r["validation"] is not None)
+            cells += [f"{m}ms" for m in ms]
+        if several_splits:
+            cells.append("split")
+    if test:
+        cells.append("test")
+    return cells + (["kept"] if kept else [])
+
+
+def _cells(row, best, horizons, test, several_splits, with_validation, kept):
+    cells = [str(row["step"])]
+    if with_validation:
+        if row["validation"] is None:
+            cells.append("-")
+            cells += ["-"] * (len(row["horizons_ms"]) if horizons else 0)
+        else:
+            cells.append(f"{row['validation']:.4f}" + ("*" if row["step"] == best else ""))
+            cells += [f"{v:.3f}" for v in row["validation_horizons"]] if horizons else []
+        if several_splits:
+            cells.append(_split_name(row["split"]) if row["split"] else "-")
+    if test:
+        cells.append(f"{row['test']:.4f}" if row["test"] is not None else "-")
+    return cells + (["yes" if row["kept"] else "no"] if kept else [])
+
+
+def format_history(model_dir, horizons=False, test=False):
+    """``python -m cha_tf.history``: the table of ``history_rows`` and a line
+    naming the step ``--checkpoint=best_validation`` selects. ValueError when
+    the run has nothing to show (no validation split and ``test`` off)."""
+    rows = history_rows(model_dir)
+    with_validation = any(r["validation"] is not None for r in rows)
+    if not rows or not (with_validation or test):
+        raise ValueError(f"{os.path.join(model_dir, run_config.HISTORY_FILE)} has "
+                         + ("no evaluation yet" if not rows else
+                            "no validation errors (the run was trained without --validation); "
+                            "--test shows the test windows' errors"))
+    splits = {r["split"] for r in rows if r["split"]}
+    several = len(splits) > 1
+    best = None
+    if with_validation and not several:
+        best = min((r for r in rows if r["validation"] is not None),
+                   key=lambda r: (r["validation"], r["step"]))["step"]
+    kept = any(r["kept"] for r in rows)  # none in a results folder: it holds no checkpoints
+    table = [_header(rows, horizons, test, several, kept)] + [
+        _cells(r, best, horizons, test, several, with_validation, kept) for r in rows]
+    widths = [max(len(line[i]) for line in table) for i in range(len(table[0]))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(line, widths)).rstrip() for line in table]
+    ms = next((r["horizons_ms"] for r in rows if r["horizons_ms"]), [])
+    span = f"{ms[0]}-{ms[-1]} ms" if ms else "the horizons"
+    notes = [f"{model_dir}: {len(rows)} evaluations, steps {rows[0]['step']}-{rows[-1]['step']}; "
+             f"errors are means over {span}"
+             + (f"; validation: {_split_name(next(iter(splits)))}" if len(splits) == 1 else "")]
+    lines = notes + lines
+    if best is not None:
+        lines.append(f"* lowest validation error: step {best}" + (
+            ", which --checkpoint=best_validation selects; --checkpoint=A-B averages the kept "
+            "steps from A to B" if kept else ""))
+    elif several:
+        lines.append("the steps mix validation splits, whose errors cannot be compared: "
+                     "--checkpoint=best_validation refuses this run; name a step")
+    if test:
+        lines.append("test: the test windows' error, to report; choosing a step on it makes it "
+                     "optimistic")
+    return "\n".join(lines)
+
+
+def main(argv):
+    from absl import app
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    if not FLAGS.model_dir:
+        raise app.UsageError("--model_dir is required")
+    from cha_tf.config import flag_error
+    with flag_error("model_dir", FLAGS.model_dir):
+        if not os.path.isdir(FLAGS.model_dir):
+            raise FileNotFoundError("no such directory")
+        print(format_history(FLAGS.model_dir, FLAGS.horizons, FLAGS.test))
+    return 0
+
+
+if __name__ == "__main__":
+    from absl import flags
+    from cha_tf import cli
+    flags.DEFINE_string("model_dir", None, "A train.py run directory (it may still be training).")
+    flags.DEFINE_boolean("horizons", False, "Also show the validation error at each horizon.")
+    flags.DEFINE_boolean("test", False, "Also show the test windows' mean error (to report, "
+                         "not to choose a checkpoint on).")
+    FLAGS = flags.FLAGS
+    cli.run(main)
