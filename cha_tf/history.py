@@ -121,8 +121,8 @@ def format_history(model_dir, horizons=False, test=False):
             ", which --checkpoint=best_validation selects; --checkpoint=A-B averages the kept "
             "steps from A to B" if kept else ""))
     elif several:
-        lines.append("the steps mix validation splits, whose errors cannot be compared: "
-                     "--checkpoint=best_validation refuses this run; name a step")
+        lines.append("the steps mix held-out splits or window protocols, whose errors cannot be "
+                     "compared: --checkpoint=best_validation refuses this run; name a step")
     if test:
         lines.append("test: the test windows' error, to report; choosing a step on it makes it "
                      "optimistic")

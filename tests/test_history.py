@@ -71,7 +71,7 @@ def test_run_without_validation_needs_test_and_mixed_splits_name_no_best(tmp_pat
 
     mixed = _run(tmp_path / "b", [_entry(100, 1.5, 1.2), _entry(200, 1.4, 0.9, holdout="S9")])
     text = history.format_history(mixed)
-    assert "*" not in text and "mix validation splits" in text
+    assert "*" not in text and "mix held-out splits" in text
     with pytest.raises(ValueError, match="mixes held-out splits"):
         run_config.best_validation_step(mixed)
 
