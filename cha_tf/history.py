@@ -23,26 +23,31 @@ def _mean(values):
     return sum(values) / len(values) if values else None
 
 
-def history_rows(model_dir):
+def _read_history(model_dir):
+    path = os.path.join(model_dir, run_config.HISTORY_FILE)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path} not found (is it a train.py run directory with "
+                                "--eval_every, and has it reached its first evaluation?)")
+    return run_config.read_jsonl(path)
+
+
+def history_rows(model_dir, records=None):
     """One dict per evaluated step of a run, in step order: ``step``,
     ``validation`` (mean over the horizons, or None without a validation
     split), ``validation_horizons`` (the per-horizon errors), ``split``
     (``(holdout, protocol)`` or None), ``test`` (the test windows' mean over
     the horizons), ``horizons_ms`` and ``kept`` (its weights are in
     ``checkpoints/evaluated/``, so ``--checkpoint`` can name or average it).
+    ``records``: the run's ``eval_history.jsonl`` records, if already read.
     FileNotFoundError when the run has no ``eval_history.jsonl``."""
-    path = os.path.join(model_dir, run_config.HISTORY_FILE)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path} not found (is it a train.py run directory with "
-                                "--eval_every, and has it reached its first evaluation?)")
     kept = set(run_config.evaluated_steps(model_dir))
     rows = {}
-    for entry in run_config.read_jsonl(path):
-        if "step" not in entry or int(entry["step"]) in rows:
+    for entry in _read_history(model_dir) if records is None else records:
+        step = int(entry["step"]) if "step" in entry else None
+        if step is None or step in rows:
             continue
         validation = entry.get("validation") or {}
         horizons = (validation.get("average") or {}).get("mean") or []
-        step = int(entry["step"])
         rows[step] = {
             "step": step, "validation": _mean(horizons), "validation_horizons": horizons,
             "split": (validation.get("holdout"), validation.get("protocol")) if horizons else None,
@@ -58,9 +63,9 @@ def _split_name(split):
         f"{holdout} held out, protocol {protocol}"
 
 
-def _header(rows, horizons, test, several_splits, kept):
+def _header(rows, horizons, test, several_splits, with_validation, kept):
     cells = ["step"]
-    if any(r["validation"] is not None for r in rows):
+    if with_validation:
         cells.append("validation")
         if horizons:
             ms = next(r["horizons_ms"] for r in rows if r["validation"] is not None)
@@ -92,7 +97,8 @@ def format_history(model_dir, horizons=False, test=False):
     """``python -m cha_tf.history``: the table of ``history_rows`` and a line
     naming the step ``--checkpoint=best_validation`` selects. ValueError when
     the run has nothing to show (no validation split and ``test`` off)."""
-    rows = history_rows(model_dir)
+    records = _read_history(model_dir)
+    rows = history_rows(model_dir, records)
     with_validation = any(r["validation"] is not None for r in rows)
     if not rows or not (with_validation or test):
         raise ValueError(f"{os.path.join(model_dir, run_config.HISTORY_FILE)} has "
@@ -102,11 +108,10 @@ def format_history(model_dir, horizons=False, test=False):
     splits = {r["split"] for r in rows if r["split"]}
     several = len(splits) > 1
     best = None
-    if with_validation and not several:
-        best = min((r for r in rows if r["validation"] is not None),
-                   key=lambda r: (r["validation"], r["step"]))["step"]
+    if with_validation and not several:  # the step --checkpoint=best_validation selects
+        best = run_config.best_validation_step(model_dir, records)[0]
     kept = any(r["kept"] for r in rows)  # none in a results folder: it holds no checkpoints
-    table = [_header(rows, horizons, test, several, kept)] + [
+    table = [_header(rows, horizons, test, several, with_validation, kept)] + [
         _cells(r, best, horizons, test, several, with_validation, kept) for r in rows]
     widths = [max(len(line[i]) for line in table) for i in range(len(table[0]))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(line, widths)).rstrip() for line in table]

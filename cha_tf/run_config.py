@@ -341,10 +341,13 @@ def append_jsonl(path, record):
         f.flush()
 
 
-def _validation_entries(model_dir):
-    """``{step: (holdout, protocol, score)}``: the first validation entry of each step."""
+def _validation_entries(model_dir, records=None):
+    """``{step: (holdout, protocol, score)}``: the first validation entry of each
+    step of ``records`` (default: the run's ``eval_history.jsonl``, read)."""
     by_step = {}
-    for entry in read_jsonl(os.path.join(model_dir, HISTORY_FILE)):
+    if records is None:
+        records = read_jsonl(os.path.join(model_dir, HISTORY_FILE))
+    for entry in records:
         validation = entry.get("validation") or {}
         mean = (validation.get("average") or {}).get("mean")
         if mean and "step" in entry:
@@ -365,12 +368,13 @@ def validation_history(model_dir):
             for step, (holdout, _, score) in sorted(_validation_entries(model_dir).items())]
 
 
-def best_validation_step(model_dir):
+def best_validation_step(model_dir, records=None):
     """``(step, holdout, score)`` of the evaluated step with the lowest mean
     validation error (the earliest of equal ones); ValueError if the run has
     none (trained without ``--validation``), or if its entries mix held-out
-    splits or window protocols (errors that cannot be compared)."""
-    entries = _validation_entries(model_dir)
+    splits or window protocols (errors that cannot be compared). ``records``:
+    the run's ``eval_history.jsonl`` records when the caller has read them."""
+    entries = _validation_entries(model_dir, records)
     path = os.path.join(model_dir, HISTORY_FILE)
     if not entries:
         raise ValueError(f"--checkpoint={BEST_VALIDATION}: {path} has no validation errors "
