@@ -3,6 +3,8 @@
   python -m cha_tf.history --model_dir=runs/cmu_val               # validation mean per step
   python -m cha_tf.history --model_dir=runs/cmu_val --horizons    # and at each horizon
   python -m cha_tf.history --model_dir=runs/cmu_val --test        # and the test windows' mean
+  python -m cha_tf.history --model_dir=runs/cmu_val --compare=results/cmu/cmu_trial5_paper_20k
+                                                                  # beside another run's curve
 
 Reads the run's ``eval_history.jsonl`` (and which ``checkpoints/evaluated/``
 weights are kept); nothing else, no TensorFlow, so it can watch a run while it
@@ -15,6 +17,7 @@ checkpoint on (docs/commands.md, ``--validation``).
 import os
 
 from cha_tf import run_config
+from cha_tf.config import ConfigError
 
 __all__ = ["history_rows", "format_history"]
 
@@ -63,7 +66,31 @@ def _split_name(split):
         f"{holdout} held out, protocol {protocol}"
 
 
-def _header(rows, horizons, test, several_splits, with_validation, kept):
+def _compared(model_dir, split, folders):
+    """The validation means by step of each ``--compare`` run, which must be
+    scored on the same held-out split and windows as ``model_dir``'s run."""
+    columns = []
+    for folder in folders:
+        try:
+            rows = history_rows(folder)
+        except FileNotFoundError as e:
+            raise ConfigError(f"--compare={folder}: {e}") from None
+        splits = {r["split"] for r in rows if r["split"]}
+        if not splits:
+            raise ConfigError(f"--compare={folder}: no validation errors (trained without "
+                              "--validation)")
+        if splits != {split}:
+            theirs = ", ".join(sorted(_split_name(s) for s in splits))
+            raise ConfigError(f"--compare={folder}: validated on {theirs}, {model_dir} on "
+                              f"{_split_name(split)}: their errors cannot be compared")
+        columns.append({r["step"]: r["validation"] for r in rows if r["validation"] is not None})
+    names = [os.path.basename(os.path.normpath(f)) for f in folders]
+    if len(set(names)) < len(names):  # two runs of one name: show the paths as given
+        names = list(folders)
+    return names, columns
+
+
+def _header(rows, horizons, test, several_splits, with_validation, kept, compared):
     cells = ["step"]
     if with_validation:
         cells.append("validation")
@@ -72,31 +99,46 @@ def _header(rows, horizons, test, several_splits, with_validation, kept):
             cells += [f"{m}ms" for m in ms]
         if several_splits:
             cells.append("split")
+    cells += compared
     if test:
         cells.append("test")
     return cells + (["kept"] if kept else [])
 
 
-def _cells(row, best, horizons, test, several_splits, with_validation, kept):
+def _cells(row, best, horizons, test, several_splits, with_validation, kept, compared, star):
     cells = [str(row["step"])]
     if with_validation:
         if row["validation"] is None:
             cells.append("-")
             cells += ["-"] * (len(row["horizons_ms"]) if horizons else 0)
         else:
-            cells.append(f"{row['validation']:.4f}" + ("*" if row["step"] == best else ""))
+            cells.append(star(f"{row['validation']:.4f}") if row["step"] == best else
+                         f"{row['validation']:.4f}")
             cells += [f"{v:.3f}" for v in row["validation_horizons"]] if horizons else []
         if several_splits:
             cells.append(_split_name(row["split"]) if row["split"] else "-")
+    cells += [f"{c[row['step']]:.4f}" if row["step"] in c else "-" for c in compared]
     if test:
         cells.append(f"{row['test']:.4f}" if row["test"] is not None else "-")
     return cells + (["yes" if row["kept"] else "no"] if kept else [])
 
 
-def format_history(model_dir, horizons=False, test=False):
+def _render(table, markdown):
+    if markdown:
+        lines = ["| " + " | ".join(line) + " |" for line in table]
+        return lines[:1] + ["|" + "---|" * len(table[0])] + lines[1:]
+    widths = [max(len(line[i]) for line in table) for i in range(len(table[0]))]
+    return ["  ".join(c.rjust(w) for c, w in zip(line, widths)).rstrip() for line in table]
+
+
+def format_history(model_dir, horizons=False, test=False, compare=(), markdown=False):
     """``python -m cha_tf.history``: the table of ``history_rows`` and a line
-    naming the step ``--checkpoint=best_validation`` selects. ValueError when
-    the run has nothing to show (no validation split and ``test`` off)."""
+    naming the step ``--checkpoint=best_validation`` selects. ``compare``: run
+    or results folders whose validation means are added as columns at the same
+    steps (same held-out split and windows, or ``ConfigError`` naming
+    ``--compare``). ``markdown``: the
+    table as a Markdown table, the best step in bold. ValueError when the run
+    has nothing to show (no validation split and ``test`` off)."""
     records = _read_history(model_dir)
     rows = history_rows(model_dir, records)
     with_validation = any(r["validation"] is not None for r in rows)
@@ -107,31 +149,42 @@ def format_history(model_dir, horizons=False, test=False):
                             "--test shows the test windows' errors"))
     splits = {r["split"] for r in rows if r["split"]}
     several = len(splits) > 1
+    if compare and len(splits) != 1:
+        raise ConfigError(f"--compare needs {model_dir} validated on one held-out split and "
+                         "window protocol")
+    names, columns = _compared(model_dir, next(iter(splits)), compare) if compare else ([], [])
     best = None
     if with_validation and not several:  # the step --checkpoint=best_validation selects
         best = run_config.best_validation_step(model_dir, records)[0]
     kept = any(r["kept"] for r in rows)  # none in a results folder: it holds no checkpoints
-    table = [_header(rows, horizons, test, several, with_validation, kept)] + [
-        _cells(r, best, horizons, test, several, with_validation, kept) for r in rows]
-    widths = [max(len(line[i]) for line in table) for i in range(len(table[0]))]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(line, widths)).rstrip() for line in table]
+    star = (lambda c: f"**{c}**") if markdown else (lambda c: c + "*")
+    table = [_header(rows, horizons, test, several, with_validation, kept, names)] + [
+        _cells(r, best, horizons, test, several, with_validation, kept, columns, star)
+        for r in rows]
     ms = next((r["horizons_ms"] for r in rows if r["horizons_ms"]), [])
     span = f"{ms[0]}-{ms[-1]} ms" if ms else "the horizons"
     notes = [f"{model_dir}: {len(rows)} evaluations, steps {rows[0]['step']}-{rows[-1]['step']}; "
              f"errors are means over {span}"
              + (f"; validation: {_split_name(next(iter(splits)))}" if len(splits) == 1 else "")]
-    lines = notes + lines
+    if compare:
+        notes.append("beside it, the validation mean of " + ", ".join(
+            f"{name} ({len(c)} evaluations)" for name, c in zip(names, columns))
+            + " at the same steps ('-': not evaluated there)")
+    footer = []
     if best is not None:
-        lines.append(f"* lowest validation error: step {best}" + (
+        footer.append(("in bold:" if markdown else "*") + f" lowest validation error: step {best}" + (
             ", which --checkpoint=best_validation selects; --checkpoint=A-B averages the kept "
             "steps from A to B" if kept else ""))
     elif several:
-        lines.append("the steps mix held-out splits or window protocols, whose errors cannot be "
-                     "compared: --checkpoint=best_validation refuses this run; name a step")
+        footer.append("the steps mix held-out splits or window protocols, whose errors cannot be "
+                      "compared: --checkpoint=best_validation refuses this run; name a step")
     if test:
-        lines.append("test: the test windows' error, to report; choosing a step on it makes it "
-                     "optimistic")
-    return "\n".join(lines)
+        footer.append("test: the test windows' error, to report; choosing a step on it makes it "
+                      "optimistic")
+    if markdown:  # paragraphs around the table
+        return "\n\n".join(["\n".join(notes), "\n".join(_render(table, True))]
+                            + (["\n".join(footer)] if footer else []))
+    return "\n".join(notes + _render(table, False) + footer)
 
 
 def main(argv):
@@ -140,11 +193,16 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     if not FLAGS.model_dir:
         raise app.UsageError("--model_dir is required")
-    from cha_tf.config import flag_error
-    with flag_error("model_dir", FLAGS.model_dir):
+    try:
         if not os.path.isdir(FLAGS.model_dir):
             raise FileNotFoundError("no such directory")
-        print(format_history(FLAGS.model_dir, FLAGS.horizons, FLAGS.test))
+        text = format_history(FLAGS.model_dir, FLAGS.horizons, FLAGS.test,
+                              FLAGS.compare or (), FLAGS.markdown)
+    except ConfigError:
+        raise  # it names --compare
+    except (FileNotFoundError, ValueError) as e:
+        raise ConfigError(f"--model_dir={FLAGS.model_dir}: {e}") from None
+    print(text)
     return 0
 
 
@@ -155,5 +213,9 @@ if __name__ == "__main__":
     flags.DEFINE_boolean("horizons", False, "Also show the validation error at each horizon.")
     flags.DEFINE_boolean("test", False, "Also show the test windows' mean error (to report, "
                          "not to choose a checkpoint on).")
+    flags.DEFINE_list("compare", None, "Run or results folders whose validation means are "
+                      "shown beside the run's at the same steps (same held-out split and windows).")
+    flags.DEFINE_boolean("markdown", False, "Print the table as Markdown (the lowest validation "
+                         "error in bold), to paste into a document.")
     FLAGS = flags.FLAGS
     cli.run(main)

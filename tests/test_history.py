@@ -108,3 +108,35 @@ def test_a_reader_that_closes_the_pipe_ends_the_command_quietly(tmp_path):
     proc.stdout.close()
     stderr = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 1 and "Traceback" not in stderr and "Broken" not in stderr, stderr
+
+
+def test_compare_puts_other_runs_beside_at_the_same_steps_and_refuses_other_splits(tmp_path):
+    run = _run(tmp_path / "a", [_entry(100, 1.5, 1.2), _entry(200, 1.4, 1.0)], kept=(100, 200))
+    other = _run(tmp_path / "b", [_entry(200, 1.3, 0.8), _entry(300, 1.2, 0.7)])
+    lines = history.format_history(run, compare=[other]).splitlines()
+    assert lines[2].split() == ["step", "validation", "run", "kept"]  # the other's folder name
+    assert lines[3].split() == ["100", "1.2000", "-", "yes"]
+    assert lines[4].split() == ["200", "1.0000*", "0.8000", "yes"]  # its own best, not other's
+    assert len(lines) == 6  # the other run's step 300 is past this run's steps
+
+    third = _run(tmp_path / "e", [_entry(100, 1.3, 0.9)])
+    markdown = history.format_history(run, compare=[other, third], markdown=True).split("\n\n")
+    table = markdown[1].splitlines()  # two compared folders named 'run': their paths as given
+    assert table[0] == f"| step | validation | {other} | {third} | kept |"
+    assert table[1] == "|---|---|---|---|---|"
+    assert table[3] == "| 200 | **1.0000** | 0.8000 | - | yes |"
+    assert markdown[2].startswith("in bold: lowest validation error: step 200")
+
+    for bad, message in ((_run(tmp_path / "c", [_entry(100, 1.0, 1.0, holdout="S9")]),
+                          "validated on S9 held out, 256 windows, .* on S11 held out"),
+                         (_run(tmp_path / "d", [_entry(100, 1.0)]), "no validation errors"),
+                         (str(tmp_path), "eval_history.jsonl not found")):
+        with pytest.raises(ValueError, match="^--compare=" + str(bad)) as e:
+            history.format_history(run, compare=[bad])
+        assert e.match(message)
+    bad = run_script(["-m", "cha_tf.history", f"--model_dir={run}", f"--compare={tmp_path}"],
+                     check=False)
+    errors = [line for line in bad.stderr.splitlines() if line.startswith("error:")]
+    assert bad.returncode == 2 and errors == [
+        f"error: --compare={tmp_path}: {tmp_path}/eval_history.jsonl not found (is it a train.py "
+        "run directory with --eval_every, and has it reached its first evaluation?)"], bad.stderr
