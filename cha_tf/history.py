@@ -136,9 +136,9 @@ def format_history(model_dir, horizons=False, test=False, compare=(), markdown=F
     naming the step ``--checkpoint=best_validation`` selects. ``compare``: run
     or results folders whose validation means are added as columns at the same
     steps (same held-out split and windows, or ``ConfigError`` naming
-    ``--compare``). ``markdown``: the
-    table as a Markdown table, the best step in bold. ValueError when the run
-    has nothing to show (no validation split and ``test`` off)."""
+    ``--compare``). ``markdown``: a Markdown table, the best step in bold.
+    ValueError when the run has nothing to show (no validation split and
+    ``test`` off)."""
     records = _read_history(model_dir)
     rows = history_rows(model_dir, records)
     with_validation = any(r["validation"] is not None for r in rows)
