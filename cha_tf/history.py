@@ -60,6 +60,11 @@ def history_rows(model_dir, records=None):
     return [rows[s] for s in sorted(rows)]
 
 
+def _splits(rows):
+    """The ``(holdout, protocol)`` pairs a run's validation errors were scored on."""
+    return {r["split"] for r in rows if r["split"]}
+
+
 def _split_name(split):
     holdout, protocol = split
     return f"{holdout} held out, {protocol} windows" if protocol == "256" else \
@@ -75,7 +80,7 @@ def _compared(model_dir, split, folders):
             rows = history_rows(folder)
         except FileNotFoundError as e:
             raise ConfigError(f"--compare={folder}: {e}") from None
-        splits = {r["split"] for r in rows if r["split"]}
+        splits = _splits(rows)
         if not splits:
             raise ConfigError(f"--compare={folder}: no validation errors (trained without "
                               "--validation)")
@@ -147,7 +152,7 @@ def format_history(model_dir, horizons=False, test=False, compare=(), markdown=F
                          + ("no evaluation yet" if not rows else
                             "no validation errors (the run was trained without --validation); "
                             "--test shows the test windows' errors"))
-    splits = {r["split"] for r in rows if r["split"]}
+    splits = _splits(rows)
     several = len(splits) > 1
     if compare and len(splits) != 1:
         raise ConfigError(f"--compare needs {model_dir} validated on one held-out split and "
